@@ -1,0 +1,40 @@
+//! The `learner` command line; one module per command group.
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "learner",
+    version,
+    about = "Learn contact-rich insertion from demonstrations"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print the libtorch build in use and run a tiny training step (checks the installation).
+    Doctor,
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Doctor => doctor(),
+    }
+}
+
+fn doctor() -> anyhow::Result<()> {
+    use tch::nn::{Module, OptimizerConfig};
+    println!("tch: cuda available = {}", tch::Cuda::is_available());
+    println!("tch: threads = {}", tch::get_num_threads());
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let mlp = crate::nn::Mlp::new(&vs.root(), &[4, 16, 1], 0.0);
+    let mut opt = tch::nn::Adam::default().build(&vs, 1e-3)?;
+    let x = tch::Tensor::randn([8, 4], (tch::Kind::Float, tch::Device::Cpu));
+    let loss = mlp.forward(&x).square().mean(tch::Kind::Float);
+    opt.backward_step(&loss);
+    println!("tch: one Adam step ok (loss {:.4})", loss.double_value(&[]));
+    Ok(())
+}

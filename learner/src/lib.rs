@@ -1,0 +1,14 @@
+//! The learning side of the insertion stack (paper sections 3-4):
+//!
+//! - [`dmp`]: positional and quaternion DMPs and the adaptive DMPs (ADMP) of section 4.3.1;
+//! - [`hgcil`]: the hierarchical goal-conditioned skill policy of section 4.3.2;
+//! - [`sac`]: Soft Actor-Critic (section 4.4.2) with its replay buffer and checkpoints;
+//! - [`env`]: the environment interface SAC trains against, and its implementations;
+//! - [`nn`]: small tch helpers shared by the networks.
+
+pub mod cli;
+pub mod dmp;
+pub mod env;
+pub mod hgcil;
+pub mod nn;
+pub mod sac;

@@ -1,0 +1,95 @@
+use super::*;
+
+fn err<T: serde::de::DeserializeOwned + Validate + std::fmt::Debug>(text: &str) -> ConfigError {
+    parse::<T>(text, "test.toml").expect_err("config should be rejected")
+}
+
+#[test]
+fn defaults_are_valid() {
+    parse::<ControllerConfig>("", "c.toml").unwrap();
+    parse::<LearnerConfig>("", "l.toml").unwrap();
+    parse::<TaskConfig>("name = \"t\"", "t.toml").unwrap();
+}
+
+#[test]
+fn unknown_field_names_field_and_line() {
+    let e = err::<ControllerConfig>("instance = \"a\"\n[gains]\nkp_pos_rnage = 3.0\n");
+    assert_eq!(e.location.map(|l| l.0), Some(3), "{e}");
+    assert!(e.message.contains("unknown field `kp_pos_rnage`"), "{e}");
+    assert_eq!(e.field.as_deref(), Some("gains.kp_pos_rnage"), "{e}");
+    let shown = e.to_string();
+    assert!(shown.starts_with("test.toml:3:"), "{shown}");
+}
+
+#[test]
+fn wrong_type_names_field_and_line() {
+    let e = err::<LearnerConfig>("task = \"l-a2\"\n\n[sac]\ngamma = \"high\"\n");
+    assert_eq!(e.location.map(|l| l.0), Some(4), "{e}");
+    assert_eq!(e.field.as_deref(), Some("sac.gamma"), "{e}");
+    assert!(e.message.contains("invalid type"), "{e}");
+}
+
+#[test]
+fn out_of_range_gain_names_field_and_line() {
+    let e = err::<ControllerConfig>("[gains]\nkp_pos_range = 5.0\nkp_force_range = 0.5\n");
+    assert_eq!(e.field.as_deref(), Some("gains.kp_force_range"), "{e}");
+    assert_eq!(e.location, Some((3, 18)), "{e}");
+    assert!(e.message.contains("out of range"), "{e}");
+    assert!(
+        e.to_string()
+            .starts_with("test.toml:3:18: field `gains.kp_force_range`")
+    );
+}
+
+#[test]
+fn out_of_range_array_element_is_indexed() {
+    let e =
+        err::<ControllerConfig>("[gains]\nkp_pos_base = [5.0, 5.0,\n  -1.0, 50.0, 50.0, 100.0]\n");
+    assert_eq!(e.field.as_deref(), Some("gains.kp_pos_base[2]"), "{e}");
+    assert_eq!(e.location.map(|l| l.0), Some(3), "{e}");
+}
+
+#[test]
+fn defaulted_value_that_fails_says_so() {
+    // batch_size defaults to 256: a tiny buffer makes the default invalid.
+    let e = err::<LearnerConfig>("[sac]\nbuffer_capacity = 10\n");
+    assert_eq!(e.field.as_deref(), Some("sac.batch_size"));
+    assert_eq!(e.location, None);
+    assert!(e.to_string().contains("default used"), "{e}");
+}
+
+#[test]
+fn missing_file_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nope.toml");
+    let e = load::<ControllerConfig>(&path).unwrap_err();
+    assert_eq!(e.file, path);
+    assert!(e.to_string().contains("nope.toml"), "{e}");
+    assert!(e.message.contains("cannot read"), "{e}");
+}
+
+#[test]
+fn syntax_error_has_a_line() {
+    let e = err::<ControllerConfig>("instance = \"a\"\n[gains\n");
+    assert_eq!(e.location.map(|l| l.0), Some(2), "{e}");
+}
+
+#[test]
+fn bad_enum_value_is_named() {
+    let e = err::<LearnerConfig>("method = \"magic\"\n");
+    assert_eq!(e.field.as_deref(), Some("method"), "{e}");
+    assert!(e.message.contains("magic"), "{e}");
+}
+
+#[test]
+fn shipped_configs_parse() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    load::<ControllerConfig>(root.join("controller.toml")).unwrap();
+    load::<LearnerConfig>(root.join("learner.toml")).unwrap();
+}
+
+#[test]
+fn line_column_counts_from_one() {
+    assert_eq!(line_column("ab\ncd", 0), (1, 1));
+    assert_eq!(line_column("ab\ncd", 4), (2, 2));
+}
