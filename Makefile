@@ -23,18 +23,31 @@ export PATH := $(VENV)/bin:$(PATH)
 CARGO ?= cargo
 RUN_ARGS ?=
 
-.PHONY: setup train test build release fmt clippy unit env clean-cache
+.PHONY: setup setup-system setup-torch train test build release fmt clippy unit env clean-cache
 
-## setup: install PyTorch into the cached venv if it is missing or the wrong version
-setup:
-	@if "$(VENV)/bin/python" -c "import sys, torch; sys.exit(0 if torch.__version__.split('+')[0] == '$(TORCH_VERSION)' else 1)" 2>/dev/null; then \
+## setup: system packages the build needs (if missing), and PyTorch in the cached venv
+setup: setup-system setup-torch
+
+# plotters' ttf backend links fontconfig/freetype and draws text with DejaVu.
+setup-system:
+	@if pkg-config --exists fontconfig freetype2 2>/dev/null && [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then \
+	  echo "setup: fontconfig, freetype and DejaVu fonts present"; \
+	elif [ "$$(id -u)" = 0 ]; then \
+	  echo "setup: installing libfontconfig1-dev libfreetype-dev fonts-dejavu-core pkg-config"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libfontconfig1-dev libfreetype-dev fonts-dejavu-core pkg-config; \
+	else \
+	  echo "setup: please install libfontconfig1-dev libfreetype-dev fonts-dejavu-core pkg-config (sudo apt-get install ...)"; exit 1; \
+	fi
+
+setup-torch:
+	@if "$(VENV)/bin/python" -W ignore -c "import sys, torch; sys.exit(0 if torch.__version__.split('+')[0] == '$(TORCH_VERSION)' else 1)" 2>/dev/null; then \
 	  echo "setup: PyTorch $(TORCH_VERSION) present in $(VENV)"; \
 	else \
 	  echo "setup: installing torch==$(TORCH_VERSION) into $(VENV) (about 70 s, 4.7 GB)"; \
 	  rm -rf "$(VENV)"; mkdir -p "$(CACHE)"; \
 	  $(PYTHON) -m venv "$(VENV)"; \
 	  "$(VENV)/bin/pip" install --disable-pip-version-check --quiet "torch==$(TORCH_VERSION)"; \
-	  "$(VENV)/bin/python" -c "import torch; assert torch.__version__.split('+')[0] == '$(TORCH_VERSION)', torch.__version__"; \
+	  "$(VENV)/bin/python" -W ignore -c "import torch; assert torch.__version__.split('+')[0] == '$(TORCH_VERSION)', torch.__version__"; \
 	fi
 
 ## env: print the environment the other targets use (eval "$(make -s env)" to build by hand)
