@@ -7,8 +7,10 @@
 //! - [`nn`]: small tch helpers shared by the networks.
 
 pub mod cli;
+pub mod demos;
 pub mod dmp;
 pub mod env;
 pub mod hgcil;
+pub mod insertion;
 pub mod nn;
 pub mod sac;

@@ -3,6 +3,8 @@
 //! - [`pose`]: SE(3) poses in the robot base frame (metres, unit quaternion x, y, z, w), with the
 //!   conversions to and from UR's rotation-vector pose and the pose error used by the control law.
 //! - [`messages`]: the `#[repr(C)]` iceoryx2 payloads exchanged by `controller-rt` and `learner`.
+//! - [`rtde`]: the wire format of UR's Real-Time Data Exchange, shared by the UR3e client in
+//!   `controller-rt` and the emulated controller in `sim`.
 //! - [`services`]: the iceoryx2 service names, in one place.
 //! - [`config`]: TOML configuration of tasks, the controller and the learner, with validation
 //!   errors that name the file, line and field.
@@ -13,6 +15,7 @@
 pub mod config;
 pub mod messages;
 pub mod pose;
+pub mod rtde;
 pub mod services;
 
 pub use pose::{Pose, PoseError};

@@ -2,6 +2,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod sac;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "learner",
@@ -17,11 +19,14 @@ pub struct Cli {
 pub enum Command {
     /// Print the libtorch build in use and run a tiny training step (checks the installation).
     Doctor,
+    /// Soft Actor-Critic: validation experiments (Pendulum-v1) and the update benchmark.
+    Sac(sac::SacArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Doctor => doctor(),
+        Command::Sac(args) => sac::run(args),
     }
 }
 

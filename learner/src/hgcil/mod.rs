@@ -1,1 +1,19 @@
-//! See the crate docs.
+//! Hierarchical goal-conditioned imitation learning (paper sections 3.3 and 4.3.2).
+//!
+//! - [`triplet_indices`]: the HGC relabeling with windows W_s (goal) and W_m (subgoal);
+//! - [`SkillPolicy`]: the MLP `pi(p_l | p, p_h)` (3 x 256, ReLU, dropout 0.1 by default) in tch,
+//!   trained with a held-out split and early stopping, fine-tuned for a bounded number of steps on
+//!   an adapted profile, queried without tch for a single pose, saved as safetensors + JSON;
+//!   [`PolicyKind::BehaviourCloning`] is the `pi(a | s)` baseline on the same data;
+//! - [`follow`]: the closed-loop point follower used to evaluate a policy.
+
+pub mod features;
+mod follow;
+mod policy;
+mod triplets;
+
+pub use follow::{FollowOptions, FollowResult, follow};
+pub use policy::{
+    PolicyError, PolicyKind, PolicyMeta, SkillPolicy, TrainOptions, TrainReport, weights_path,
+};
+pub use triplets::{triplet_count, triplet_indices};

@@ -1,1 +1,335 @@
-//! See the crate docs.
+//! Soft Actor-Critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications"),
+//! the force-learning agent of paper section 4.4.2, with Stable-Baselines3's defaults
+//! (`shared::config::SacConfig`).
+//!
+//! - [`policy`]: tanh-squashed Gaussian actor with the log-prob correction;
+//! - [`critic`]: twin Q critics, Polyak-averaged targets;
+//! - [`Sac::update`]: one gradient step, in Stable-Baselines3's order (entropy coefficient,
+//!   critics, actor, targets);
+//! - [`buffer`]: the preallocated replay buffer;
+//! - [`train`]: the environment loop, evaluation and signal handling;
+//! - [`checkpoint`]: atomic, verifiable checkpoint directories.
+//!
+//! Each network and log-alpha has its own `VarStore` and its own [`adam::Adam`] (an optimizer
+//! steps every variable it was given, so sharing one would move the wrong parameters). All
+//! randomness comes from the seeded [`rng::Stream`]s, so a run is a function of its seed.
+
+pub mod adam;
+pub mod buffer;
+pub mod checkpoint;
+pub mod critic;
+pub mod policy;
+pub mod rng;
+pub mod train;
+
+pub use buffer::{Batch, ReplayBuffer};
+pub use checkpoint::CheckpointError;
+pub use critic::{TwinCritic, polyak_update};
+pub use policy::Actor;
+pub use train::{Counters, Trainer, evaluate};
+
+use adam::Adam;
+use rng::Stream;
+use shared::config::SacConfig;
+use tch::{Device, Kind, Tensor, nn::VarStore};
+
+/// Stream ids of one seed (see [`rng::Stream::new`]).
+pub(crate) mod streams {
+    pub const INIT: u64 = 0;
+    pub const NOISE: u64 = 1;
+    pub const SAMPLE: u64 = 2;
+    pub const EXPLORE: u64 = 3;
+}
+
+/// The device a config asks for: CUDA device 0 when `cuda` is set and CUDA is available.
+pub fn select_device(cfg: &SacConfig) -> Device {
+    if cfg.cuda && tch::Cuda::is_available() {
+        Device::Cuda(0)
+    } else {
+        Device::Cpu
+    }
+}
+
+/// Losses and coefficients of one update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    /// Entropy-coefficient loss (0 when alpha is fixed).
+    pub alpha_loss: f64,
+    /// alpha used in this update (the value before its own step, as Stable-Baselines3).
+    pub alpha: f64,
+    /// Mean log pi(a|s) over the batch (-entropy estimate).
+    pub mean_log_prob: f64,
+}
+
+/// The SAC agent: networks, optimizers, entropy coefficient and the policy-noise stream.
+#[derive(Debug)]
+pub struct Sac {
+    pub cfg: SacConfig,
+    pub obs_dim: i64,
+    pub act_dim: i64,
+    pub device: Device,
+    pub actor: Actor,
+    pub critic: TwinCritic,
+    pub critic_target: TwinCritic,
+    pub log_alpha_vs: VarStore,
+    log_alpha: Tensor,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
+    pub alpha_opt: Adam,
+    /// Target entropy (nats); -|A| unless configured.
+    pub target_entropy: f64,
+    pub noise_rng: Stream,
+    /// Gradient updates done.
+    pub updates: u64,
+    noise_buf: Vec<f32>,
+}
+
+impl Sac {
+    /// A fresh agent for `obs_dim` observations and `act_dim` actions in [-1, 1].
+    pub fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
+        let device = select_device(cfg);
+        let hidden: Vec<i64> = cfg.hidden.iter().map(|&h| i64::from(h)).collect();
+        let (o, a) = (obs_dim as i64, act_dim as i64);
+        let mut init = Stream::new(seed, streams::INIT);
+        let actor = Actor::new(device, o, a, &hidden, &mut init);
+        let critic = TwinCritic::new(device, o, a, &hidden, &mut init, true);
+        let critic_target = TwinCritic::new(device, o, a, &hidden, &mut init, false);
+        critic_target.copy_from(&critic);
+        let log_alpha_vs = VarStore::new(device);
+        let log_alpha = if cfg.auto_entropy {
+            log_alpha_vs.root().zeros("log_alpha", &[1])
+        } else {
+            log_alpha_vs.root().zeros_no_train("log_alpha", &[1])
+        };
+        tch::no_grad(|| {
+            let _ = log_alpha.shallow_clone().fill_(cfg.initial_alpha.ln());
+        });
+        let lr = cfg.learning_rate;
+        Self {
+            actor_opt: Adam::new(actor.trainable(), lr),
+            critic_opt: Adam::new(critic.params(), lr),
+            alpha_opt: Adam::new(vec![log_alpha.shallow_clone()], lr),
+            target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
+            cfg: cfg.clone(),
+            obs_dim: o,
+            act_dim: a,
+            device,
+            actor,
+            critic,
+            critic_target,
+            log_alpha_vs,
+            log_alpha,
+            noise_rng: Stream::new(seed, streams::NOISE),
+            updates: 0,
+            noise_buf: Vec::new(),
+        }
+    }
+
+    /// The entropy coefficient alpha = exp(log_alpha).
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.double_value(&[0]).exp()
+    }
+
+    pub fn log_alpha(&self) -> &Tensor {
+        &self.log_alpha
+    }
+
+    /// Writes the action in [-1, 1]^|A| for one observation into `out`: tanh(mu) when
+    /// `deterministic`, else a sample of the policy. No autograd graph is built.
+    pub fn act(&mut self, obs: &[f32], deterministic: bool, out: &mut [f32]) {
+        let a = self.act_dim as usize;
+        let x = Tensor::from_slice(obs)
+            .view([1, self.obs_dim])
+            .to_device(self.device);
+        let (mu, log_std) = tch::no_grad(|| self.actor.forward(&x));
+        let mut buf = [0.0f32; 2];
+        let mut mu_v = vec![0.0f32; a];
+        mu.to_device(Device::Cpu).copy_data(&mut mu_v, a);
+        if deterministic {
+            for (o, m) in out.iter_mut().zip(&mu_v) {
+                *o = m.tanh();
+            }
+            return;
+        }
+        let mut ls_v = vec![0.0f32; a];
+        log_std.to_device(Device::Cpu).copy_data(&mut ls_v, a);
+        for i in 0..a {
+            // One normal per dimension, drawn in pairs like the batch noise.
+            if i % 2 == 0 {
+                self.noise_rng.fill_normal(&mut buf);
+            }
+            out[i] = (mu_v[i] + ls_v[i].exp() * buf[i % 2]).tanh();
+        }
+    }
+
+    /// One gradient step on `batch`, in Stable-Baselines3's order: the entropy coefficient
+    /// (with the batch's log pi), the critics against the soft TD target, the actor against
+    /// the updated critics, then the Polyak step of the targets.
+    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let b = batch.obs.size()[0];
+        let a = self.act_dim;
+        self.noise_buf.resize((2 * b * a) as usize, 0.0);
+        self.noise_rng.fill_normal(&mut self.noise_buf);
+        let noise = Tensor::from_slice(&self.noise_buf)
+            .view([2, b, a])
+            .to_device(self.device);
+        let (a_pi, logp_pi) = self.actor.sample(&batch.obs, &noise.get(0));
+        let mean_log_prob = logp_pi.mean(Kind::Float).double_value(&[]);
+
+        let alpha = if self.cfg.auto_entropy {
+            self.alpha()
+        } else {
+            self.cfg.initial_alpha
+        };
+        let alpha_loss = if self.cfg.auto_entropy {
+            self.alpha_step(&logp_pi.detach())
+        } else {
+            0.0
+        };
+
+        let target = tch::no_grad(|| {
+            let (a_next, logp_next) = self.actor.sample(&batch.next_obs, &noise.get(1));
+            let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
+            td_target(
+                &batch.rewards,
+                &batch.terminated,
+                &q_next,
+                &logp_next,
+                self.cfg.gamma,
+                alpha,
+            )
+        });
+        let q = self.critic.forward(&batch.obs, &batch.actions);
+        // 0.5 * sum_k mse(Q_k, y) over the two critics = mean over both of (Q - y)^2.
+        let critic_loss = (q - target.unsqueeze(0)).square().mean(Kind::Float);
+        self.critic_opt.backward_step(&critic_loss);
+
+        let q_pi = TwinCritic::min_q(&self.critic.forward_with(&batch.obs, &a_pi, true));
+        let actor_loss = (logp_pi * alpha - q_pi).mean(Kind::Float);
+        self.actor_opt.backward_step(&actor_loss);
+
+        polyak_update(
+            &self.critic_target.params(),
+            &self.critic.params(),
+            self.cfg.tau,
+        );
+        self.updates += 1;
+        UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            actor_loss: actor_loss.double_value(&[]),
+            alpha_loss,
+            alpha,
+            mean_log_prob,
+        }
+    }
+
+    /// One Adam step of log alpha on J(alpha) = -log_alpha (log pi + target_entropy), with
+    /// `log_prob` `[batch, 1]` treated as a constant. alpha rises when the policy's entropy
+    /// (-log pi) is below the target and falls when it is above. Returns the loss.
+    pub fn alpha_step(&mut self, log_prob: &Tensor) -> f64 {
+        let loss = -(&self.log_alpha * (log_prob + self.target_entropy)).mean(Kind::Float);
+        self.alpha_opt.backward_step(&loss);
+        loss.double_value(&[])
+    }
+}
+
+/// The soft TD target y = r + gamma (1 - terminated) (min_k Q'_k(s', a') - alpha log pi(a'|s')),
+/// all `[batch, 1]`. Truncated transitions carry `terminated = 0` and bootstrap.
+pub fn td_target(
+    rewards: &Tensor,
+    terminated: &Tensor,
+    q_next_min: &Tensor,
+    log_prob_next: &Tensor,
+    gamma: f64,
+    alpha: f64,
+) -> Tensor {
+    let v_next = q_next_min - log_prob_next * alpha;
+    rewards + (-terminated + 1.0) * v_next * gamma
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_cfg() -> SacConfig {
+        SacConfig {
+            hidden: vec![32, 32],
+            batch_size: 16,
+            cuda: false,
+            ..SacConfig::default()
+        }
+    }
+
+    #[test]
+    fn target_uses_one_minus_terminal() {
+        let r = Tensor::from_slice(&[1.0f32, 1.0, -2.0]).view([3, 1]);
+        let term = Tensor::from_slice(&[0.0f32, 1.0, 0.0]).view([3, 1]);
+        let q = Tensor::from_slice(&[10.0f32, 10.0, 4.0]).view([3, 1]);
+        let lp = Tensor::from_slice(&[0.5f32, 0.5, -1.0]).view([3, 1]);
+        let y = Vec::<f32>::try_from(td_target(&r, &term, &q, &lp, 0.9, 0.2).view([-1])).unwrap();
+        let expect = [1.0 + 0.9 * (10.0 - 0.1), 1.0, -2.0 + 0.9 * (4.0 + 0.2)];
+        for (g, e) in y.iter().zip(expect) {
+            assert!((g - e).abs() < 1e-5, "{y:?} vs {expect:?}");
+        }
+    }
+
+    #[test]
+    fn entropy_tuning_moves_alpha_the_right_way() {
+        let mut sac = Sac::new(&small_cfg(), 3, 1, 0);
+        assert!((sac.alpha() - 1.0).abs() < 1e-7);
+        assert_eq!(sac.target_entropy, -1.0);
+        // log pi = 2 => entropy about -2 < target -1: alpha must grow.
+        let low_entropy = Tensor::full([16, 1], 2.0, (Kind::Float, Device::Cpu));
+        for _ in 0..5 {
+            sac.alpha_step(&low_entropy);
+        }
+        let up = sac.alpha();
+        assert!(up > 1.0, "{up}");
+        // log pi = -3 => entropy 3 > target: alpha must shrink.
+        let high_entropy = Tensor::full([16, 1], -3.0, (Kind::Float, Device::Cpu));
+        for _ in 0..20 {
+            sac.alpha_step(&high_entropy);
+        }
+        assert!(sac.alpha() < up, "{} !< {up}", sac.alpha());
+        assert!(sac.alpha() < 1.0);
+    }
+
+    #[test]
+    fn update_changes_only_what_it_should_and_targets_follow_by_tau() {
+        let cfg = small_cfg();
+        let mut sac = Sac::new(&cfg, 3, 1, 0);
+        let mut buf = ReplayBuffer::new(64, 3, 1);
+        let mut rng = Stream::new(0, 9);
+        for i in 0..64 {
+            let x = i as f32 / 64.0;
+            buf.push(&[x, -x, 0.5], &[x - 0.5], -x, &[x, x, 0.1], i % 10 == 0);
+        }
+        let target_before: Vec<Tensor> = sac.critic_target.params().iter().map(|t| t.copy()).collect();
+        let critic_before: Vec<Tensor> = sac.critic.params().iter().map(|t| t.copy()).collect();
+        let batch = buf.sample(16, &mut rng, Device::Cpu);
+        let stats = sac.update(&batch);
+        assert!(stats.critic_loss.is_finite() && stats.actor_loss.is_finite());
+        assert_eq!(stats.alpha, 1.0);
+        assert_eq!(sac.updates, 1);
+        // target' = (1 - tau) target + tau critic_after.
+        let tau = cfg.tau;
+        for ((t0, c1), t1) in target_before
+            .iter()
+            .zip(sac.critic.params())
+            .zip(sac.critic_target.params())
+        {
+            let expect = t0 * (1.0 - tau) + &c1 * tau;
+            assert!((t1 - expect).abs().max().double_value(&[]) < 1e-6);
+        }
+        // The critics moved.
+        let moved: f64 = critic_before
+            .iter()
+            .zip(sac.critic.params())
+            .map(|(a, b)| (a - b).abs().max().double_value(&[]))
+            .fold(0.0, f64::max);
+        assert!(moved > 0.0);
+        assert!(sac.critic_target.params().iter().all(|p| !p.requires_grad()));
+    }
+}

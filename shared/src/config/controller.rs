@@ -22,6 +22,8 @@ pub struct ControllerConfig {
     pub backend: BackendKind,
     /// Task the simulator backend loads (a name under `configs/tasks/` or a path).
     pub task: String,
+    /// Seed of the simulator backend (sensor noise, start poses).
+    pub seed: u64,
     pub realtime: RealtimeConfig,
     pub gains: GainConfig,
     pub safety: SafetyConfig,
@@ -85,6 +87,17 @@ pub struct SafetyConfig {
     pub stale_action_ms: f64,
     /// On a force fault, back off this far along the approach axis (m).
     pub backoff_distance: f64,
+    /// Speed of the back-off motion, m/s.
+    pub backoff_speed: f64,
+    /// Approach axis in the tool frame (unit vector; UR: tool z points into the work). The
+    /// back-off moves against it.
+    pub approach_axis_tool: [f64; 3],
+    /// A measured twist above `margin * max_*_speed` is a `TwistLimit` fault (the command is
+    /// always saturated at the limit; this catches a robot that moves on its own).
+    pub measured_speed_margin: f64,
+    /// Speeds of a reset move on a robot that cannot teleport (m/s, rad/s).
+    pub reset_linear_speed: f64,
+    pub reset_angular_speed: f64,
 }
 
 /// UR3e over RTDE.
@@ -112,6 +125,7 @@ impl Default for ControllerConfig {
             instance: crate::services::DEFAULT_INSTANCE.to_owned(),
             backend: BackendKind::Sim,
             task: "l-a1".to_owned(),
+            seed: 0,
             realtime: RealtimeConfig::default(),
             gains: GainConfig::default(),
             safety: SafetyConfig::default(),
@@ -133,11 +147,14 @@ impl Default for RealtimeConfig {
 
 impl Default for GainConfig {
     fn default() -> Self {
-        // Beltran-Hernandez's m24 ranges (notes/paper-code.md).
+        // Beltran-Hernandez's m24 ranges (notes/paper-code.md), except the translational force
+        // gain: 0.01 (m/s)/N turns the force loop (integrating servo target, ~1e4 N/m contact +
+        // wrist stiffness, 15 ms servo lag + 4 ms dead time) into a 0-20 N limit cycle in the
+        // simulator; 0.002 keeps a phase margin of about 45 deg (docs/controller.md).
         Self {
             kp_pos_base: [5.0, 5.0, 5.0, 50.0, 50.0, 100.0],
             kp_pos_range: 5.0,
-            kp_force_base: [0.01, 0.01, 0.01, 0.125, 0.125, 0.125],
+            kp_force_base: [0.002, 0.002, 0.002, 0.125, 0.125, 0.125],
             kp_force_range: 2.0,
             ki_force_ratio: 0.01,
             force_integral_limit: 1.0,
@@ -158,6 +175,11 @@ impl Default for SafetyConfig {
             max_angular_acceleration: 10.0,
             stale_action_ms: 100.0,
             backoff_distance: 0.005,
+            backoff_speed: 0.02,
+            approach_axis_tool: [0.0, 0.0, 1.0],
+            measured_speed_margin: 2.0,
+            reset_linear_speed: 0.1,
+            reset_angular_speed: 0.5,
         }
     }
 }
@@ -252,6 +274,32 @@ impl Validate for SafetyConfig {
         v.positive("max_angular_acceleration", self.max_angular_acceleration);
         v.range("stale_action_ms", self.stale_action_ms, 2.0, 10_000.0);
         v.range("backoff_distance", self.backoff_distance, 0.0, 0.05);
+        v.range("backoff_speed", self.backoff_speed, 1e-4, 0.25);
+        let n = self
+            .approach_axis_tool
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt();
+        v.check((n - 1.0).abs() < 1e-3, "approach_axis_tool", || {
+            format!(
+                "{:?} must be a unit vector (norm {n})",
+                self.approach_axis_tool
+            )
+        });
+        v.range(
+            "measured_speed_margin",
+            self.measured_speed_margin,
+            1.0,
+            10.0,
+        );
+        v.range("reset_linear_speed", self.reset_linear_speed, 1e-4, 1.0);
+        v.range(
+            "reset_angular_speed",
+            self.reset_angular_speed,
+            1e-4,
+            std::f64::consts::PI,
+        );
     }
 }
 

@@ -1,0 +1,9 @@
+//! The insertion task as a learning problem (paper sections 4.2, 4.4.2, 5.2): the reward of
+//! eq. 7, the modular learning strategy of Algorithm 1, and the training metrics the paper
+//! reports (steps to converge, collision percentage).
+
+pub mod env;
+pub mod metrics;
+pub mod modular;
+pub mod reward;
+pub mod subgoal;

@@ -1,0 +1,127 @@
+//! The reward of eq. 7:
+//!
+//! `r(s) = w1 M(||p_e / p_max||_{1,2}) + w2 M(||f_e / f_max||_{1,2}) + gamma`
+//!
+//! with the l1,2 norm `||z||_{1,2} = 0.5 ||z||^2 + sqrt(alpha + ||z||^2)` (Levine et al. 2016),
+//! `f_e = f_g - f`, and `gamma` = +100 on success, -50 on excessive force, 0 otherwise.
+//!
+//! The paper's `M` "linearly maps x to [1, 0]". We map the norm's value at zero error,
+//! `sqrt(alpha)`, to 1 and its value when every normalised component is 1 (each error at its
+//! maximum), `0.5 n + sqrt(alpha + n)` for an n-vector, to 0, and clamp to [0, 1]: each shaping
+//! term lies in [0, w] and is largest at zero error. Errors beyond the maxima all score 0, so the
+//! shaping cannot outweigh the success bonus.
+
+use shared::config::RewardConfig;
+
+/// How a step ended, as far as the reward is concerned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Running,
+    Success,
+    /// A wrench component exceeded the task's limit.
+    Collision,
+}
+
+/// The l1,2 norm of a vector.
+pub fn l12_norm(z: &[f64], alpha: f64) -> f64 {
+    let sq: f64 = z.iter().map(|v| v * v).sum();
+    0.5 * sq + (alpha + sq).sqrt()
+}
+
+/// `M` of eq. 7 for an n-dimensional normalised error (see the module docs).
+pub fn map_unit(norm: f64, n: usize, alpha: f64) -> f64 {
+    let best = alpha.sqrt();
+    let worst = 0.5 * n as f64 + (alpha + n as f64).sqrt();
+    (1.0 - (norm - best) / (worst - best)).clamp(0.0, 1.0)
+}
+
+/// The terms of one reward, for logging.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardTerms {
+    pub pose: f64,
+    pub force: f64,
+    pub bonus: f64,
+}
+
+impl RewardTerms {
+    pub fn total(&self) -> f64 {
+        self.pose + self.force + self.bonus
+    }
+}
+
+/// Eq. 7. `pose_error` is `p_goal - p` (translation m, rotation vector rad); `force_error` is
+/// `f_g - f` (N, Nm).
+pub fn reward(
+    config: &RewardConfig,
+    pose_error: &[f64; 6],
+    force_error: &[f64; 6],
+    outcome: Outcome,
+) -> RewardTerms {
+    let normalise = |e: &[f64; 6], max: &[f64; 6]| -> [f64; 6] {
+        std::array::from_fn(|i| e[i] / max[i])
+    };
+    let pose = map_unit(
+        l12_norm(&normalise(pose_error, &config.pose_max), config.l12_alpha),
+        6,
+        config.l12_alpha,
+    );
+    let force = map_unit(
+        l12_norm(&normalise(force_error, &config.force_max), config.l12_alpha),
+        6,
+        config.l12_alpha,
+    );
+    let bonus = match outcome {
+        Outcome::Running => 0.0,
+        Outcome::Success => config.success_reward,
+        Outcome::Collision => config.collision_reward,
+    };
+    RewardTerms {
+        pose: config.pose_weight * pose,
+        force: config.force_weight * force,
+        bonus,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn l12_norm_matches_its_formula() {
+        let z = [0.3, -0.4, 0.0];
+        assert!((l12_norm(&z, 1e-5) - (0.5 * 0.25 + (1e-5f64 + 0.25).sqrt())).abs() < 1e-15);
+    }
+
+    #[test]
+    fn zero_error_gives_full_shaping_and_max_error_none() {
+        let c = RewardConfig::default();
+        let r = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running);
+        assert!((r.pose - c.pose_weight).abs() < 1e-12);
+        assert!((r.force - c.force_weight).abs() < 1e-12);
+        let r = reward(&c, &c.pose_max, &c.force_max, Outcome::Running);
+        assert!(r.pose.abs() < 1e-12 && r.force.abs() < 1e-12, "{r:?}");
+        let huge = c.pose_max.map(|m| 10.0 * m);
+        assert_eq!(reward(&c, &huge, &[0.0; 6], Outcome::Running).pose, 0.0);
+    }
+
+    #[test]
+    fn shaping_decreases_with_error() {
+        let c = RewardConfig::default();
+        let mut last = f64::INFINITY;
+        for k in 0..20 {
+            let e = [0.002 * k as f64, 0.0, 0.0, 0.0, 0.0, 0.0];
+            let r = reward(&c, &e, &[0.0; 6], Outcome::Running).pose;
+            assert!(r < last, "not decreasing at {k}: {r} >= {last}");
+            last = r;
+        }
+    }
+
+    #[test]
+    fn bonus_terms() {
+        let c = RewardConfig::default();
+        assert_eq!(reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success).bonus, 100.0);
+        assert_eq!(reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Collision).bonus, -50.0);
+        let r = reward(&c, &[0.01; 6], &[1.0; 6], Outcome::Success);
+        assert!((r.total() - (r.pose + r.force + 100.0)).abs() < 1e-12);
+    }
+}

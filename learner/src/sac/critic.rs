@@ -1,0 +1,166 @@
+//! Twin Q critics (clipped double Q, Fujimoto et al. 2018, as in SAC) and their Polyak targets.
+//!
+//! The two critics are independent MLPs Q_k(s, a) with ReLU, evaluated together: every layer
+//! holds both critics' weights as `[2, fan_in, fan_out]`, so one batched matmul (`baddbmm`)
+//! computes both, halving the number of libtorch calls without changing the arithmetic.
+
+use super::policy::linear_vars;
+use super::rng::Stream;
+use tch::{Device, Tensor, nn::VarStore};
+
+pub const N_CRITICS: i64 = 2;
+
+#[derive(Debug)]
+pub struct TwinCritic {
+    pub vs: VarStore,
+    /// (weight `[2, in, out]`, bias `[2, 1, out]`) per layer, output layer last.
+    layers: Vec<(Tensor, Tensor)>,
+}
+
+impl TwinCritic {
+    /// Online critics (trainable) or target critics (`trainable = false`, never given grads).
+    pub fn new(
+        device: Device,
+        obs_dim: i64,
+        act_dim: i64,
+        hidden: &[i64],
+        rng: &mut Stream,
+        trainable: bool,
+    ) -> Self {
+        let vs = VarStore::new(device);
+        let mut layers = Vec::with_capacity(hidden.len() + 1);
+        let mut fan_in = obs_dim + act_dim;
+        for (i, &h) in hidden.iter().chain(std::iter::once(&1)).enumerate() {
+            layers.push(linear_vars(
+                &vs,
+                &format!("l{i}"),
+                &[N_CRITICS],
+                fan_in,
+                h,
+                rng,
+                trainable,
+            ));
+            fan_in = h;
+        }
+        Self { vs, layers }
+    }
+
+    /// Both critics' values `[2, batch, 1]` for observations `[batch, |S|]` and actions
+    /// `[batch, |A|]`.
+    pub fn forward(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        self.forward_with(obs, act, false)
+    }
+
+    /// As [`TwinCritic::forward`]; with `detach_params` the parameters are used as constants,
+    /// so a backward pass yields gradients with respect to the inputs only (the actor loss:
+    /// no wasted weight gradients, and the critic's gradients stay untouched).
+    pub fn forward_with(&self, obs: &Tensor, act: &Tensor, detach_params: bool) -> Tensor {
+        let x = Tensor::cat(&[obs, act], 1);
+        let batch = x.size()[0];
+        let width = x.size()[1];
+        let mut h = x.unsqueeze(0).expand([N_CRITICS, batch, width], false);
+        let last = self.layers.len() - 1;
+        for (i, (w, b)) in self.layers.iter().enumerate() {
+            h = if detach_params {
+                b.detach().baddbmm(&h, &w.detach(), 1.0, 1.0)
+            } else {
+                b.baddbmm(&h, w, 1.0, 1.0)
+            };
+            if i < last {
+                // In place: baddbmm's backward does not need its output.
+                let _ = h.relu_();
+            }
+        }
+        h
+    }
+
+    /// The elementwise minimum of the two critics, `[batch, 1]`.
+    pub fn min_q(q: &Tensor) -> Tensor {
+        q.amin(0, false)
+    }
+
+    /// The parameters in layer order (weight, bias, weight, ...).
+    pub fn params(&self) -> Vec<Tensor> {
+        self.layers
+            .iter()
+            .flat_map(|(w, b)| [w.shallow_clone(), b.shallow_clone()])
+            .collect()
+    }
+
+    /// Copies all parameters from `src` (same architecture).
+    pub fn copy_from(&self, src: &TwinCritic) {
+        polyak_update(&self.params(), &src.params(), 1.0);
+    }
+}
+
+/// target <- (1 - tau) target + tau source, in place and without autograd (one fused `lerp_`
+/// per tensor).
+pub fn polyak_update(target: &[Tensor], source: &[Tensor], tau: f64) {
+    assert_eq!(target.len(), source.len(), "polyak: parameter lists differ");
+    tch::no_grad(|| {
+        for (t, s) in target.iter().zip(source) {
+            let _ = t.shallow_clone().lerp_(s, tau);
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Kind;
+
+    #[test]
+    fn polyak_arithmetic() {
+        let t = Tensor::from_slice(&[1.0f32, 2.0, -4.0]);
+        let s = Tensor::from_slice(&[3.0f32, 2.0, 0.0]);
+        polyak_update(&[t.shallow_clone()], &[s.shallow_clone()], 0.25);
+        let got = Vec::<f32>::try_from(&t).unwrap();
+        // 0.75 * t + 0.25 * s
+        assert_eq!(got, vec![1.5, 2.0, -3.0]);
+        // tau = 0.005 repeated n times leaves (1 - tau)^n of the gap.
+        let t = Tensor::from_slice(&[0.0f64]);
+        let s = Tensor::from_slice(&[1.0f64]);
+        for _ in 0..100 {
+            polyak_update(&[t.shallow_clone()], &[s.shallow_clone()], 0.005);
+        }
+        let gap = 1.0 - t.double_value(&[0]);
+        assert!((gap - 0.995f64.powi(100)).abs() < 1e-12, "{gap}");
+    }
+
+    /// The batched evaluation equals two separate MLPs built from the same weights.
+    #[test]
+    fn twin_forward_equals_two_separate_mlps() {
+        let mut rng = Stream::new(1, 0);
+        let c = TwinCritic::new(Device::Cpu, 3, 2, &[8, 8], &mut rng, true);
+        let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
+        let act = Tensor::randn([5, 2], (Kind::Float, Device::Cpu));
+        let q = c.forward(&obs, &act);
+        assert_eq!(q.size(), [2, 5, 1]);
+        let p = c.params();
+        let x = Tensor::cat(&[&obs, &act], 1);
+        for k in 0..2 {
+            let mut h = x.shallow_clone();
+            for l in 0..3 {
+                h = h.matmul(&p[2 * l].get(k)) + p[2 * l + 1].get(k);
+                if l < 2 {
+                    h = h.relu();
+                }
+            }
+            let d = (h - q.get(k)).abs().max().double_value(&[]);
+            assert!(d < 1e-6, "critic {k}: {d}");
+        }
+        let m = TwinCritic::min_q(&q);
+        assert_eq!(m.size(), [5, 1]);
+    }
+
+    #[test]
+    fn detached_forward_gives_no_parameter_gradients() {
+        let mut rng = Stream::new(1, 0);
+        let c = TwinCritic::new(Device::Cpu, 3, 1, &[8], &mut rng, true);
+        let obs = Tensor::randn([4, 3], (Kind::Float, Device::Cpu));
+        let act = Tensor::randn([4, 1], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        c.forward_with(&obs, &act, true).sum(Kind::Float).backward();
+        assert!(act.grad().defined());
+        assert!(c.params().iter().all(|p| !p.grad().defined()));
+    }
+}

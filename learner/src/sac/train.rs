@@ -1,0 +1,275 @@
+//! The environment loop of SAC (Stable-Baselines3's `learn` with `train_freq = 1`), evaluation,
+//! and the SIGINT/SIGTERM flag that makes a run checkpoint before it stops.
+
+use super::checkpoint::{self, CheckpointError};
+use super::rng::Stream;
+use super::{ReplayBuffer, Sac, UpdateStats, streams};
+use crate::env::{EnvError, Environment};
+use serde::{Deserialize, Serialize};
+use shared::config::SacConfig;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Progress of a run; all of it is checkpointed.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Environment steps taken.
+    pub steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Steps into the current episode.
+    pub episode_steps: u64,
+    /// Undiscounted return of the current episode so far.
+    pub episode_return: f64,
+}
+
+/// What one environment step did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    /// The return of the episode that ended with this step, if one did.
+    pub episode_return: Option<f64>,
+    /// Statistics of the last gradient update of this step, if one ran.
+    pub update: Option<UpdateStats>,
+}
+
+/// SAC, its replay buffer and one environment, stepped one transition at a time.
+#[derive(Debug)]
+pub struct Trainer<E: Environment> {
+    pub env: E,
+    pub agent: Sac,
+    pub buffer: ReplayBuffer,
+    pub counters: Counters,
+    pub(crate) obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    action: Vec<f32>,
+    env_action: Vec<f32>,
+    pub(crate) sample_rng: Stream,
+    pub(crate) explore_rng: Stream,
+    /// The environment must be reset before the next step.
+    pub(crate) needs_reset: bool,
+    pub(crate) seed: u64,
+}
+
+impl<E: Environment> Trainer<E> {
+    /// A fresh run; the environment's first reset is seeded with `seed`.
+    pub fn new(env: E, cfg: &SacConfig, seed: u64) -> Self {
+        let o = env.observation_spec().dim();
+        let a = env.action_spec().dim();
+        // Never allocate more than the run could fill is left to the caller; capacity as config.
+        let capacity = usize::try_from(cfg.buffer_capacity).unwrap_or(usize::MAX);
+        Self {
+            agent: Sac::new(cfg, o, a, seed),
+            buffer: ReplayBuffer::new(capacity, o, a),
+            counters: Counters::default(),
+            obs: vec![0.0; o],
+            next_obs: vec![0.0; o],
+            action: vec![0.0; a],
+            env_action: vec![0.0; a],
+            sample_rng: Stream::new(seed, streams::SAMPLE),
+            explore_rng: Stream::new(seed, streams::EXPLORE),
+            needs_reset: true,
+            seed,
+            env,
+        }
+    }
+
+    /// One environment step, then `gradient_steps` updates once more than `learning_starts`
+    /// steps were taken. Before `learning_starts` actions are uniform in [-1, 1]^|A|.
+    pub fn step(&mut self) -> Result<StepOutcome, EnvError> {
+        if self.needs_reset {
+            // Only the very first reset is seeded; later ones continue the env's own stream.
+            let seed = (self.counters.steps == 0 && self.counters.episodes == 0).then_some(self.seed);
+            self.env.reset(seed, &mut self.obs)?;
+            self.needs_reset = false;
+            self.counters.episode_steps = 0;
+            self.counters.episode_return = 0.0;
+        }
+        let cfg = &self.agent.cfg;
+        if self.counters.steps < cfg.learning_starts {
+            for a in &mut self.action {
+                *a = self.explore_rng.uniform(-1.0, 1.0);
+            }
+        } else {
+            self.agent.act(&self.obs, false, &mut self.action);
+        }
+        self.env
+            .action_spec()
+            .unscale(&self.action, &mut self.env_action);
+        let t = self.env.step(&self.env_action, &mut self.next_obs)?;
+        // Truncation is not stored: the target bootstraps through a time limit.
+        self.buffer.push(
+            &self.obs,
+            &self.action,
+            t.reward as f32,
+            &self.next_obs,
+            t.terminated,
+        );
+        self.counters.steps += 1;
+        self.counters.episode_steps += 1;
+        self.counters.episode_return += t.reward;
+        std::mem::swap(&mut self.obs, &mut self.next_obs);
+        let mut episode_return = None;
+        if t.terminated || t.truncated {
+            self.counters.episodes += 1;
+            episode_return = Some(self.counters.episode_return);
+            self.needs_reset = true;
+        }
+        let mut update = None;
+        if self.counters.steps > self.agent.cfg.learning_starts {
+            let batch_size = self.agent.cfg.batch_size as usize;
+            for _ in 0..self.agent.cfg.gradient_steps {
+                let batch = self
+                    .buffer
+                    .sample(batch_size, &mut self.sample_rng, self.agent.device);
+                update = Some(self.agent.update(&batch));
+            }
+        }
+        Ok(StepOutcome {
+            episode_return,
+            update,
+        })
+    }
+
+    /// Writes a checkpoint directory `step-<steps>` under `root` (atomically) and keeps the
+    /// newest `keep` checkpoints.
+    pub fn save_checkpoint(&self, root: &Path, keep: usize) -> Result<PathBuf, CheckpointError> {
+        checkpoint::save(root, self, keep)
+    }
+
+    /// Restores a checkpoint directory written for the same config and environment.
+    pub fn load_checkpoint(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        checkpoint::load(dir, self)
+    }
+
+    /// Resumes from the newest checkpoint under `root`; `Ok(None)` if there is none.
+    pub fn resume_latest(&mut self, root: &Path) -> Result<Option<PathBuf>, CheckpointError> {
+        match checkpoint::latest(root)? {
+            Some(dir) => {
+                self.load_checkpoint(&dir)?;
+                Ok(Some(dir))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// The current observation (the one the next step acts on).
+    pub fn observation(&self) -> &[f32] {
+        &self.obs
+    }
+}
+
+/// Runs `episodes` episodes with the deterministic policy tanh(mu); episode `k` is reset with
+/// seed `seed + k`. Returns the undiscounted return of each.
+pub fn evaluate<E: Environment>(
+    agent: &mut Sac,
+    env: &mut E,
+    episodes: u32,
+    seed: u64,
+) -> Result<Vec<f64>, EnvError> {
+    let o = env.observation_spec().dim();
+    let a = env.action_spec().dim();
+    let (mut obs, mut action, mut env_action) = (vec![0.0; o], vec![0.0; a], vec![0.0; a]);
+    let mut returns = Vec::with_capacity(episodes as usize);
+    for k in 0..episodes {
+        env.reset(Some(seed + u64::from(k)), &mut obs)?;
+        let mut ret = 0.0;
+        loop {
+            agent.act(&obs, true, &mut action);
+            env.action_spec().unscale(&action, &mut env_action);
+            let t = env.step(&env_action, &mut obs)?;
+            ret += t.reward;
+            if t.terminated || t.truncated {
+                break;
+            }
+        }
+        returns.push(ret);
+    }
+    Ok(returns)
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Makes SIGINT and SIGTERM set the flag [`stop_requested`] reads, instead of killing the
+/// process, so the training loop can write a checkpoint and exit cleanly.
+pub fn install_signal_handlers() -> std::io::Result<()> {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: a zeroed sigaction with a handler that only stores to an atomic is valid.
+        let rc = unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_signal as *const () as libc::sighandler_t;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(sig, &sa, std::ptr::null_mut())
+        };
+        if rc != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// Whether SIGINT or SIGTERM arrived since the handlers were installed.
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Pendulum;
+
+    fn tiny() -> SacConfig {
+        SacConfig {
+            hidden: vec![16, 16],
+            batch_size: 8,
+            learning_starts: 20,
+            buffer_capacity: 1000,
+            cuda: false,
+            ..SacConfig::default()
+        }
+    }
+
+    /// A Pendulum time limit is a truncation: the stored transition is not terminal, so its
+    /// target bootstraps.
+    #[test]
+    fn time_limit_is_stored_as_non_terminal() {
+        let mut tr = Trainer::new(Pendulum::new(0), &tiny(), 0);
+        let mut ends = vec![];
+        for _ in 0..400 {
+            if let Some(r) = tr.step().unwrap().episode_return {
+                ends.push((tr.counters.steps, r));
+            }
+        }
+        assert_eq!(ends.len(), 2);
+        assert_eq!(ends[0].0, 200);
+        assert_eq!(tr.counters.episodes, 2);
+        assert_eq!(tr.agent.updates, 400 - 20);
+        for i in 0..400 {
+            assert!(!tr.buffer.get(i).4, "transition {i} marked terminal");
+        }
+        // The last transition of the first episode leads to its real final observation, not
+        // the next episode's first one.
+        let (_, _, _, next_199, _) = tr.buffer.get(199);
+        let (obs_200, ..) = tr.buffer.get(200);
+        assert_ne!(next_199, obs_200);
+    }
+
+    #[test]
+    fn same_seed_same_run() {
+        let run = |seed| {
+            let mut tr = Trainer::new(Pendulum::new(seed), &tiny(), seed);
+            for _ in 0..60 {
+                tr.step().unwrap();
+            }
+            let mut o = vec![0.0f32; 1];
+            tr.agent.act(&[1.0, 0.0, 0.0], true, &mut o);
+            (tr.buffer.get(59).0.to_vec(), o)
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3), run(4));
+    }
+}

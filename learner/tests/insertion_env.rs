@@ -1,0 +1,138 @@
+//! The local insertion environment end to end: controller law + supervisor + rapier simulator.
+
+use learner::env::Environment;
+use learner::insertion::env::{EpisodeEnd, LocalInsertionEnv, OBSERVATION_DIM};
+use learner::insertion::modular::{DMP_PARAMS, ModularLearning};
+use learner::insertion::subgoal::{GoalAsSubgoal, SubgoalPolicy};
+use rand::SeedableRng;
+use shared::Pose;
+use shared::config::{ControllerConfig, ModularConfig, RewardConfig};
+
+fn env_with(task: &str, subgoals: Box<dyn SubgoalPolicy + Send>, seed: u64) -> LocalInsertionEnv {
+    let task = sim::load_task(task).unwrap();
+    LocalInsertionEnv::new(
+        task,
+        &ControllerConfig::default(),
+        RewardConfig::default(),
+        ModularLearning::new(&ModularConfig::default()),
+        subgoals,
+        seed,
+    )
+    .unwrap()
+}
+
+/// Position control with high gain along the subgoal, no force branch.
+fn stiff_position_action(dim: usize) -> Vec<f32> {
+    let mut a = vec![0.0f32; dim];
+    a[6] = 1.0; // K_p^p at the top of its range
+    for s in &mut a[8..14] {
+        *s = 1.0; // S = 1: position control on every axis
+    }
+    a
+}
+
+#[test]
+fn straight_to_the_goal_does_not_insert_an_l_part_and_ends() {
+    let mut env = env_with("l-a1", Box::new(GoalAsSubgoal), 3);
+    assert_eq!(env.observation_spec().dim(), OBSERVATION_DIM);
+    assert_eq!(env.action_spec().dim(), 14);
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    env.reset(Some(3), &mut obs).unwrap();
+    assert!(obs.iter().all(|v| v.is_finite()));
+    let action = stiff_position_action(14);
+    let mut steps = 0;
+    let t = loop {
+        let t = env.step(&action, &mut obs).unwrap();
+        steps += 1;
+        assert!(t.reward.is_finite());
+        if t.terminated || t.truncated {
+            break t;
+        }
+    };
+    let summary = *env.last_episode().unwrap();
+    assert_eq!(summary.steps, steps);
+    eprintln!("straight line: {summary:?}");
+    assert_ne!(summary.end, EpisodeEnd::Success, "{summary:?}");
+    assert_eq!(t.truncated, summary.end == EpisodeEnd::TimeLimit);
+    assert!(env.step(&action, &mut obs).is_err(), "stepping after the end is an error");
+}
+
+#[test]
+fn same_seed_same_episode() {
+    let run = |seed| {
+        let mut env = env_with("l-a1", Box::new(GoalAsSubgoal), seed);
+        let mut obs = vec![0.0f32; OBSERVATION_DIM];
+        env.reset(Some(seed), &mut obs).unwrap();
+        let action = stiff_position_action(14);
+        let mut rewards = Vec::new();
+        loop {
+            let t = env.step(&action, &mut obs).unwrap();
+            rewards.push(t.reward);
+            if t.terminated || t.truncated {
+                break;
+            }
+        }
+        (rewards, obs, env.last_episode().unwrap().final_distance)
+    };
+    let a = run(11);
+    assert!(a.0.len() > 1);
+    assert_eq!(a, run(11));
+    assert_ne!(a.0, run(12).0, "another seed draws another start pose");
+}
+
+/// Feeds the controller the expert's planned path, 25 ticks of plan per RL step: the law tracks
+/// it through the real contact, and the environment must report the success.
+struct PlanFollower {
+    expert: sim::expert::Expert,
+    sim: sim::Sim,
+    plan: Vec<Pose>,
+    step: usize,
+}
+
+impl SubgoalPolicy for PlanFollower {
+    fn name(&self) -> &str {
+        "plan"
+    }
+    fn uses_dmp_params(&self) -> bool {
+        false
+    }
+    fn begin_episode(&mut self, start: &Pose, _: &Pose, _: &[f64; DMP_PARAMS]) -> anyhow::Result<()> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        self.plan = self.expert.plan(&self.sim, start, &mut rng, false).commands;
+        self.step = 0;
+        Ok(())
+    }
+    fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
+        self.step += 1;
+        let i = self.step * shared::TICKS_PER_ACTION as usize;
+        self.plan.get(i).copied().unwrap_or(*goal)
+    }
+}
+
+#[test]
+fn following_the_expert_path_succeeds() {
+    let task = sim::load_task("l-a1").unwrap();
+    let sim = sim::Sim::new(&task, 5).unwrap();
+    let expert = sim::expert::Expert::new(&sim).unwrap();
+    let follower = PlanFollower {
+        expert,
+        sim,
+        plan: Vec::new(),
+        step: 0,
+    };
+    let mut env = env_with("l-a1", Box::new(follower), 5);
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    env.reset(Some(5), &mut obs).unwrap();
+    let action = stiff_position_action(14);
+    let mut total = 0.0;
+    loop {
+        let t = env.step(&action, &mut obs).unwrap();
+        total += t.reward;
+        if t.terminated || t.truncated {
+            break;
+        }
+    }
+    let summary = *env.last_episode().unwrap();
+    assert_eq!(summary.end, EpisodeEnd::Success, "{summary:?}");
+    assert!(total > 100.0, "success bonus missing: {total}");
+}

@@ -1,0 +1,199 @@
+//! HGCIL skill policy and the behaviour-cloning baseline on synthetic L-insertion demonstrations.
+
+use learner::demos::synthetic::{self, Variation};
+use learner::hgcil::{
+    FollowOptions, PolicyKind, SkillPolicy, TrainOptions, follow, triplet_count,
+    triplet_indices,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::Pose;
+use shared::config::HgcilConfig;
+
+const LEN: usize = 60;
+
+/// Small and quick: the 3 x 256 default is the CLI's.
+fn small_config() -> HgcilConfig {
+    HgcilConfig {
+        // W_s spans the whole trajectory: at run time p_h is the task's goal, so the training
+        // triplets must contain goals that far ahead (docs/trajectory.md).
+        window_goal: LEN as u32 - 1,
+        window_subgoal: 4,
+        hidden: vec![64, 64],
+        dropout: 0.1,
+        learning_rate: 3e-3,
+        batch_size: 256,
+        max_epochs: 40,
+        patience: 10,
+        validation_fraction: 0.1,
+        finetune_steps: 100,
+    }
+}
+
+fn profile(k: usize, seed: u64) -> Vec<Vec<Pose>> {
+    synthetic::l_insertion_set(k, seed, &Variation::default(), 125.0)
+        .iter()
+        .map(|d| d.resampled(LEN))
+        .collect()
+}
+
+/// Start poses within 10 mm and 5 deg of `p` (seeded).
+fn perturbed(p: &Pose, n: usize, seed: u64) -> Vec<Pose> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let dir = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0)).normalize();
+            let axis = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0)).normalize();
+            let r = rng.random_range(0.5..1.0);
+            Pose::new(
+                p.position + dir * 0.010 * r,
+                UnitQuaternion::from_scaled_axis(axis * 5f64.to_radians() * r) * p.orientation,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn triplet_counts_match_the_formula() {
+    for (n, ws, wm) in [(100, 20, 5), (30, 40, 10), (2, 3, 1), (41, 40, 10)] {
+        let t = triplet_indices(n, ws, wm);
+        let m = ws.min(n - 1);
+        let formula: usize = (1..=m).map(|w| n - w).sum();
+        assert_eq!(t.len(), formula);
+        assert_eq!(triplet_count(n, ws), formula);
+        for &(a, l, h) in &t {
+            assert!(a < l && l <= h && h < n && l - a == (h - a).min(wm) && h - a <= ws);
+        }
+    }
+    // The dataset a policy trains on is exactly the triplets of its trajectories.
+    let trajs = profile(2, 1);
+    let policy = SkillPolicy::train(
+        PolicyKind::Hgcil,
+        &trajs,
+        &TrainOptions {
+            config: HgcilConfig {
+                max_epochs: 1,
+                ..small_config()
+            },
+            seed: 0,
+        },
+    )
+    .unwrap();
+    assert_eq!(policy.meta.train.samples, 2 * triplet_count(LEN, LEN - 1));
+    let val = policy.meta.train.samples - policy.meta.train.train_samples;
+    assert_eq!(val, (policy.meta.train.samples as f64 * 0.1).round() as usize);
+}
+
+#[test]
+fn skill_policy_drives_a_follower_to_the_goal_more_often_than_bc() {
+    let trajs = profile(6, 100);
+    let opts = TrainOptions {
+        config: small_config(),
+        seed: 3,
+    };
+    let hgcil = SkillPolicy::train(PolicyKind::Hgcil, &trajs, &opts).unwrap();
+    let bc = SkillPolicy::train(PolicyKind::BehaviourCloning, &trajs, &opts).unwrap();
+    let goal = synthetic::goal();
+    let starts = perturbed(&trajs[0][0], 20, 9);
+    let fo = FollowOptions {
+        steps: 40,
+        ..Default::default()
+    };
+    let run = |p: &SkillPolicy| {
+        starts
+            .iter()
+            .map(|s| follow(p, *s, goal, &fo))
+            .collect::<Vec<_>>()
+    };
+    let h = run(&hgcil);
+    let b = run(&bc);
+    let ok = |r: &[learner::hgcil::FollowResult]| r.iter().filter(|r| r.success).count();
+    let worst = |r: &[learner::hgcil::FollowResult]| r.iter().map(|r| r.error_m).fold(0.0, f64::max);
+    println!(
+        "HGCIL {}/20 (worst {:.2} mm, val loss {:.4}, {} epochs), BC {}/20 (worst {:.2} mm)",
+        ok(&h),
+        worst(&h) * 1e3,
+        hgcil.meta.train.best_validation_loss,
+        hgcil.meta.train.epochs,
+        ok(&b),
+        worst(&b) * 1e3
+    );
+    assert!(ok(&h) >= 18, "HGCIL reached the goal {} of 20 times", ok(&h));
+    assert!(ok(&h) > ok(&b), "HGCIL {} vs BC {}", ok(&h), ok(&b));
+    // The follower really moved along a path (not a jump to the goal): it passes the tilt.
+    assert!(h[0].path.iter().any(|p| p.angle_to(&goal) > 15f64.to_radians()));
+}
+
+#[test]
+fn save_load_round_trip_gives_identical_outputs_and_fast_path_matches_tch() {
+    let trajs = profile(2, 7);
+    let mut cfg = small_config();
+    cfg.max_epochs = 3;
+    let policy = SkillPolicy::train(PolicyKind::Hgcil, &trajs, &TrainOptions { config: cfg, seed: 1 }).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("skill.json");
+    policy.save(&path).unwrap();
+    assert!(dir.path().join("skill.safetensors").exists());
+    let back = SkillPolicy::load(&path).unwrap();
+    assert_eq!(back.meta, policy.meta);
+    let goal = synthetic::goal();
+    for p in perturbed(&trajs[0][10], 5, 2) {
+        let a = policy.subgoal(&p, &goal);
+        assert_eq!(a, back.subgoal(&p, &goal));
+        let t = policy.subgoal_tch(&p, &goal);
+        assert!(a.distance(&t) < 1e-6 && a.angle_to(&t) < 1e-5, "fast {a:?} tch {t:?}");
+    }
+
+    // Bad metadata is named by field; weights that do not fit are named by file.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let bad = text.replacen("\"dropout\": 0.1", "\"dropout\": 1.5", 1);
+    std::fs::write(&path, &bad).unwrap();
+    let e = SkillPolicy::load(&path).unwrap_err().to_string();
+    assert!(e.contains("skill.json") && e.contains("dropout"), "{e}");
+    let bad = text.replacen("\"hidden\": [\n    64,", "\"hidden\": [\n    32,", 1);
+    assert_ne!(bad, text);
+    std::fs::write(&path, &bad).unwrap();
+    let e = SkillPolicy::load(&path).unwrap_err().to_string();
+    assert!(e.contains("skill.safetensors"), "{e}");
+    std::fs::write(&path, "{ \"format\": ").unwrap();
+    let e = SkillPolicy::load(&path).unwrap_err().to_string();
+    assert!(e.contains("skill.json") && e.contains("line 1"), "{e}");
+}
+
+#[test]
+fn finetuning_on_an_adapted_profile_uses_its_step_budget_and_lowers_the_loss() {
+    use learner::dmp::{Admp, AdmpParams, Variant};
+    let demos = synthetic::l_insertion_set(2, 40, &Variation::default(), 125.0);
+    let base: Vec<Vec<Pose>> = demos.iter().map(|d| d.resampled(LEN)).collect();
+    let mut cfg = small_config();
+    cfg.max_epochs = 20;
+    let mut policy = SkillPolicy::train(PolicyKind::Hgcil, &base, &TrainOptions { config: cfg.clone(), seed: 5 }).unwrap();
+    // A new task: the goal 15 mm away and rotated, the path reshaped by ADMP.
+    let admp = Admp::fit(&demos, &Default::default()).unwrap();
+    let g = synthetic::goal();
+    let goal = Pose::new(
+        g.position + Vector3::new(0.015, 0.0, -0.005),
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.1)) * g.orientation,
+    );
+    let params = AdmpParams::from_action(&[0.5, 0.0, -0.5, 0.0, 0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let adapted: Vec<Vec<Pose>> = admp
+        .adapt(demos[0].poses[0], goal, &params, Variant::Both, |o| {
+            o.horizon = 1.3;
+            o.dt = Some(1.3 / (LEN - 1) as f64);
+        })
+        .unwrap()
+        .into_iter()
+        .map(|r| r.poses)
+        .collect();
+    let err = |p: &SkillPolicy| {
+        let r = follow(p, adapted[0][0], goal, &FollowOptions { steps: 40, ..Default::default() });
+        r.error_m
+    };
+    let before = err(&policy);
+    let loss = policy.finetune(&adapted, 200, &cfg, 1).unwrap();
+    let after = err(&policy);
+    println!("fine-tune: final loss {loss:.4}; follower error {:.2} mm -> {:.2} mm", before * 1e3, after * 1e3);
+    assert_eq!(policy.meta.finetune_steps, 200);
+    assert!(after < before && after < 0.004, "{before} -> {after}");
+}
