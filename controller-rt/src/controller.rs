@@ -278,7 +278,9 @@ impl Controller {
         }
         self.command = command;
         robot.write_command(&command)?;
-        if was_resetting && self.supervisor.state() == SupervisorState::Idle && self.zero_after_reset
+        if was_resetting
+            && self.supervisor.state() == SupervisorState::Idle
+            && self.zero_after_reset
         {
             self.zero_after_reset = false;
             robot.zero_sensor()?;
@@ -376,7 +378,9 @@ impl Controller {
         self.setpoint = Setpoint {
             subgoal: here,
             reference_wrench: [0.0; 6],
-            gains: self.map.map(&[0.0; shared::messages::CONTROLLER_ACTION_DIM]),
+            gains: self
+                .map
+                .map(&[0.0; shared::messages::CONTROLLER_ACTION_DIM]),
         };
         ReplyCode::Ok
     }
@@ -501,7 +505,10 @@ mod tests {
             max_x = max_x.max(o.pose[0]);
         }
         let p = r.state.pose.position;
-        assert!((p.x - 0.01).abs() < 1e-4 && (p.z - 0.29).abs() < 1e-4, "{p:?}");
+        assert!(
+            (p.x - 0.01).abs() < 1e-4 && (p.z - 0.29).abs() < 1e-4,
+            "{p:?}"
+        );
         // Documented bound: overshoot below 2% of the step with the first-order servo double.
         assert!(max_x < 0.01 * 1.02, "overshoot {max_x}");
     }
@@ -528,7 +535,8 @@ mod tests {
         let (mut c, mut r) = setup(0.3);
         c.start_episode(3, false);
         let goal = [0.0, 0.0, 0.28, 0.0, 0.0, 0.0, 1.0];
-        c.submit_action(&action(&c, 1, goal, [1.0; 6], [0.0; 6])).unwrap();
+        c.submit_action(&action(&c, 1, goal, [1.0; 6], [0.0; 6]))
+            .unwrap();
         for _ in 0..51 {
             c.tick(&mut r).unwrap();
         }
@@ -543,7 +551,8 @@ mod tests {
             c.submit_action(&action(&c, 1, goal, [1.0; 6], [0.0; 6])),
             Err(ActionRejection::Dropped(_))
         ));
-        c.submit_action(&action(&c, 2, goal, [1.0; 6], [0.0; 6])).unwrap();
+        c.submit_action(&action(&c, 2, goal, [1.0; 6], [0.0; 6]))
+            .unwrap();
         c.tick(&mut r).unwrap();
         assert_eq!(c.state(), SupervisorState::Running);
         // A collision: force fault ends the episode with EpisodeEnd::Fault.

@@ -15,7 +15,7 @@
 
 use crate::controller::Controller;
 use crate::ipc::Endpoint;
-use crate::robot::Robot;
+use crate::robot::{Pacing, Robot};
 use crate::rt::{self, Pacer};
 use shared::config::ControllerConfig;
 use shared::messages::{CommandRequest, CommandResponse, FaultCode, LoopStats};
@@ -82,6 +82,7 @@ pub fn run_loop(
     let stale_ns = (cfg.safety.stale_action_ms * 1e6) as u64;
     let mut last_action_ns = rt::monotonic_ns();
     let mut was_lockstep = false;
+    let host_paced = robot.pacing() == Pacing::Host;
     eprintln!(
         "controller-rt: loop running (instance `{}`, period {} ms)",
         cfg.instance,
@@ -132,13 +133,24 @@ pub fn run_loop(
                     c.hold_stale();
                 }
                 ep.wait_action_event(Duration::from_millis(1));
+                // The robot does not move between lockstep actions, but the state service is a
+                // "latest value": keep it fresh for subscribers that joined since the last tick.
+                if !ep.publish_state(&c.controller_state(rt::monotonic_ns())) {
+                    counters.publish_failures += 1;
+                }
             }
         } else {
             if was_lockstep {
                 pacer.rearm();
                 was_lockstep = false;
             }
-            let t = pacer.wait();
+            // A robot whose clock paces the loop blocks in `wait_for_cycle` inside the tick;
+            // only a host-paced backend sleeps to our own deadlines.
+            let t = if host_paced {
+                pacer.wait()
+            } else {
+                pacer.start_unpaced()
+            };
             ep.serve_commands(|req| respond(&mut c, robot, &pacer, req));
             ep.drain_action_events();
             while let Some(a) = ep.next_action() {
@@ -159,10 +171,12 @@ pub fn run_loop(
             if !ep.publish_state(&c.controller_state(t)) {
                 counters.publish_failures += 1;
             }
-            if c.tick_count().is_multiple_of(ticks_per_obs) && !ep.publish_observation(&c.take_observation()) {
+            if c.tick_count().is_multiple_of(ticks_per_obs)
+                && !ep.publish_observation(&c.take_observation())
+            {
                 counters.publish_failures += 1;
             }
-            let skipped = pacer.end(true);
+            let skipped = pacer.end(host_paced);
             if skipped > 0 {
                 c.add_skipped_ticks(skipped);
             }

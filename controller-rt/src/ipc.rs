@@ -48,10 +48,7 @@ pub enum IpcError {
     #[error(
         "the controller (instance `{instance}`) did not answer within {timeout:?}: is controller-rt running?"
     )]
-    Timeout {
-        instance: String,
-        timeout: Duration,
-    },
+    Timeout { instance: String, timeout: Duration },
     #[error("the controller (instance `{instance}`) is gone: no {what} on `{service}`")]
     ControllerGone {
         instance: String,
@@ -90,8 +87,10 @@ pub fn cleanup_dead_nodes() -> usize {
 /// The port factories of one controller instance.
 pub struct Services {
     pub names: ServiceNames,
-    pub state: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControllerState, ()>,
-    pub observation: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Observation, ()>,
+    pub state:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControllerState, ()>,
+    pub observation:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Observation, ()>,
     pub observation_event: iceoryx2::service::port_factory::event::PortFactory<S>,
     pub action: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Action, ()>,
     pub action_event: iceoryx2::service::port_factory::event::PortFactory<S>,
@@ -298,7 +297,10 @@ pub struct Client {
 impl Client {
     pub fn connect(instance: &str) -> Result<Self, IpcError> {
         cleanup_dead_nodes();
-        let node = node(&format!("controller-client/{instance}/{}", std::process::id()))?;
+        let node = node(&format!(
+            "controller-client/{instance}/{}",
+            std::process::id()
+        ))?;
         let sv = open_services(&node, instance)?;
         let n = sv.names.clone();
         Ok(Self {

@@ -350,7 +350,12 @@ mod tests {
         // action_for inverts map.
         let back = map.action_for(g.motion, 5.0, 0.5, g.selection);
         for i in 0..CONTROLLER_ACTION_DIM {
-            assert!((back[i] - a[i]).abs() < 1e-12, "{i}: {} vs {}", back[i], a[i]);
+            assert!(
+                (back[i] - a[i]).abs() < 1e-12,
+                "{i}: {} vs {}",
+                back[i],
+                a[i]
+            );
         }
     }
 

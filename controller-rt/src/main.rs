@@ -20,7 +20,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
-#[command(version, about = "500 Hz parallel position/force controller with a safety supervisor")]
+#[command(
+    version,
+    about = "500 Hz parallel position/force controller with a safety supervisor"
+)]
 struct Args {
     /// Controller config (TOML, see configs/controller.toml).
     #[arg(long, default_value = "configs/controller.toml")]
@@ -82,6 +85,9 @@ fn make_robot(cfg: &ControllerConfig) -> anyhow::Result<Box<dyn Robot + Send>> {
 
 fn run() -> anyhow::Result<()> {
     let args = Args::parse();
+    // iceoryx2 warns on stdout-less defaults such as "no config file was loaded"; its defaults
+    // are what we want, so only errors are shown unless IOX2_LOG_LEVEL asks for more.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let mut cfg: ControllerConfig = shared::config::load(&args.config)?;
     if let Some(i) = args.instance {
         cfg.instance = i;

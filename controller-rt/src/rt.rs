@@ -265,7 +265,8 @@ pub fn apply_realtime(cfg: &RealtimeConfig) -> Vec<String> {
             sched_priority: cfg.priority as i32,
         };
         // SAFETY: `param` is valid for the call; pthread_self is the calling thread.
-        let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        let r =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
         if r != 0 {
             warnings.push(format!(
                 "SCHED_FIFO priority {} not permitted ({}); continuing at SCHED_OTHER (raise LimitRTPRIO)",

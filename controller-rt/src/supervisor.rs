@@ -295,8 +295,9 @@ impl Supervisor {
     pub fn check_state(&mut self, s: &RobotState) -> Option<FaultCode> {
         let code = if s.robot_fault != FaultCode::None {
             Some(s.robot_fault)
-        } else if (0..6).any(|i| !(s.wrench[i].abs() <= self.cfg.max_wrench[i])) {
-            // `!(x <= max)` also catches a NaN reading.
+        } else if (0..6).any(|i| s.wrench[i].is_nan() || s.wrench[i].abs() > self.cfg.max_wrench[i])
+        {
+            // A NaN reading is treated as over the limit.
             Some(FaultCode::ForceLimit)
         } else if !self.in_workspace(&s.pose.position) {
             Some(FaultCode::Workspace)
@@ -304,8 +305,9 @@ impl Supervisor {
             let m = self.cfg.measured_speed_margin;
             let lin = norm3(&s.twist, 0);
             let ang = norm3(&s.twist, 3);
-            (!(lin <= m * self.cfg.max_linear_speed && ang <= m * self.cfg.max_angular_speed))
-                .then_some(FaultCode::TwistLimit)
+            let ok = lin <= m * self.cfg.max_linear_speed && ang <= m * self.cfg.max_angular_speed;
+            // `ok` is false for a NaN twist too.
+            (!ok).then_some(FaultCode::TwistLimit)
         };
         match code {
             Some(c) if self.state != SupervisorState::Fault => {
@@ -360,7 +362,13 @@ impl Supervisor {
             }
             SupervisorState::Fault | SupervisorState::Resetting => {
                 if let Some(m) = self.motion {
-                    let next = step_toward(&self.hold, &m.goal, m.linear_speed, m.angular_speed, self.dt);
+                    let next = step_toward(
+                        &self.hold,
+                        &m.goal,
+                        m.linear_speed,
+                        m.angular_speed,
+                        self.dt,
+                    );
                     self.hold = next;
                     if next.distance(&m.goal) < 1e-9 && next.angle_to(&m.goal) < 1e-9 {
                         self.motion = None;
@@ -430,10 +438,16 @@ mod tests {
         assert!(s.validate_action(&good).is_ok());
         let mut a = good;
         a.controller[2] = f64::NAN;
-        assert_eq!(s.validate_action(&a), Err(ActionRejection::NotFinite("controller")));
+        assert_eq!(
+            s.validate_action(&a),
+            Err(ActionRejection::NotFinite("controller"))
+        );
         let mut a = good;
         a.subgoal[1] = f64::INFINITY;
-        assert_eq!(s.validate_action(&a), Err(ActionRejection::NotFinite("subgoal")));
+        assert_eq!(
+            s.validate_action(&a),
+            Err(ActionRejection::NotFinite("subgoal"))
+        );
         let mut a = good;
         a.controller[13] = -1.01;
         assert_eq!(s.validate_action(&a), Err(ActionRejection::OutOfRange(13)));
@@ -443,10 +457,16 @@ mod tests {
         assert_eq!(s.validate_action(&a), Err(ActionRejection::BadQuaternion));
         let mut a = good;
         a.subgoal[0] = 2.0;
-        assert_eq!(s.validate_action(&a), Err(ActionRejection::SubgoalOutsideWorkspace));
+        assert_eq!(
+            s.validate_action(&a),
+            Err(ActionRejection::SubgoalOutsideWorkspace)
+        );
         let mut a = good;
         a.reference_wrench[2] = 60.0;
-        assert_eq!(s.validate_action(&a), Err(ActionRejection::ReferenceAboveLimit(2)));
+        assert_eq!(
+            s.validate_action(&a),
+            Err(ActionRejection::ReferenceAboveLimit(2))
+        );
         let mut a = good;
         a.version = 7;
         assert_eq!(s.validate_action(&a), Err(ActionRejection::Version(7)));

@@ -10,16 +10,20 @@ use shared::Pose;
 use shared::config::ControllerConfig;
 use shared::messages::{Action, CommandKind, CommandRequest};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static COUNTING: AtomicBool = AtomicBool::new(false);
+thread_local! {
+    // Per thread: the test harness's own threads (printing results of other tests) must not
+    // count. `const` initialisation does not allocate.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
 
 // SAFETY: forwards to the system allocator; only counts.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if COUNTING.with(|c| c.get()) {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.alloc(l) }
@@ -28,7 +32,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if COUNTING.with(|c| c.get()) {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.realloc(p, l, n) }
@@ -43,15 +47,15 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
     ALLOCS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
+    COUNTING.with(|c| c.set(true));
     let r = f();
-    COUNTING.store(false, Ordering::SeqCst);
+    COUNTING.with(|c| c.set(false));
     (r, ALLOCS.load(Ordering::SeqCst))
 }
 
 #[test]
 fn law_supervisor_and_loop_do_not_allocate() {
-    let _g = SERIAL.lock().unwrap();
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = ControllerConfig::default();
     let mut robot = FirstOrderServo::new(Pose::from_translation(0.3, 0.0, 0.1), 0.002);
     robot.floor_z = Some(0.095);
@@ -85,10 +89,9 @@ fn law_supervisor_and_loop_do_not_allocate() {
             sink += r.command.position.z;
             sink += c.controller_state(i).pose[2];
             pacer.end(false);
-        }
-        if c.tick_count() % 10_000 == 0 {
-            let resp = c.command(&status, robot);
-            sink += resp.stats.ticks as f64;
+            if i % 10_000 == 0 {
+                sink += c.command(&status, robot).stats.ticks as f64;
+            }
         }
         sink
     };
@@ -106,7 +109,7 @@ fn law_supervisor_and_loop_do_not_allocate() {
 #[test]
 fn iceoryx2_allocations_per_operation_are_as_documented() {
     use controller_rt::ipc::{Client, Endpoint};
-    let _g = SERIAL.lock().unwrap();
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let inst = format!("alloc{}", std::process::id());
     let ep = Endpoint::create(&inst).unwrap();
     let client = Client::connect(&inst).unwrap();
@@ -118,6 +121,7 @@ fn iceoryx2_allocations_per_operation_are_as_documented() {
         ep.publish_state(&state);
         ep.publish_observation(&obs);
         let _ = client.latest_state();
+        let _ = ep.next_action();
     }
     let (_, per_state) = counted(|| {
         for _ in 0..100 {

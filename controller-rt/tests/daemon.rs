@@ -7,6 +7,8 @@
 //! does nothing unless the parent sets `CRT_CHILD_INSTANCE`). Every test uses its own iceoryx2
 //! instance name (process id + counter), so tests run in parallel without meeting.
 
+#![cfg(feature = "sim")]
+
 use controller_rt::ipc::{Client, IpcError, WaitMode, cleanup_dead_nodes};
 use shared::Pose;
 use shared::messages::{
@@ -36,6 +38,10 @@ struct Daemon {
 
 impl Daemon {
     fn spawn(instance: &str) -> Daemon {
+        Self::spawn_with_env(instance, &[])
+    }
+
+    fn spawn_with_env(instance: &str, env: &[(&str, &str)]) -> Daemon {
         let config = tempfile::Builder::new().suffix(".toml").tempfile().unwrap();
         // No SCHED_FIFO / mlockall in tests: they must not need privileges or hog a core.
         std::fs::write(
@@ -49,6 +55,7 @@ impl Daemon {
         let child = Command::new(env!("CARGO_BIN_EXE_controller-rt"))
             .arg("--config")
             .arg(config.path())
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
@@ -92,6 +99,7 @@ fn request(kind: CommandKind) -> CommandRequest {
 
 /// Connects and waits until the daemon answers a status request.
 fn connect(instance: &str) -> Client {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let start = Instant::now();
     loop {
         if let Ok(c) = Client::connect(instance)
@@ -214,7 +222,11 @@ fn kill_client_mid_episode_then_new_client_and_daemon_stop() {
     let e = c
         .step(&action(2, 21), WaitMode::Event, TIMEOUT)
         .expect_err("no controller any more");
-    assert!(start.elapsed() < Duration::from_secs(2), "took {:?}", start.elapsed());
+    assert!(
+        start.elapsed() < Duration::from_secs(2),
+        "took {:?}",
+        start.elapsed()
+    );
     assert!(
         matches!(e, IpcError::ControllerGone { .. }),
         "unexpected error: {e}"
@@ -258,5 +270,102 @@ fn real_time_episode_publishes_observations_at_20_hz() {
     let st = c.command(&request(CommandKind::Status), TIMEOUT).unwrap();
     assert_eq!(st.stats.rejected_actions, 1, "{st:?}");
     assert!(st.stats.ticks > 200);
+    assert!(daemon.terminate().success());
+}
+
+/// The systemd protocol, without systemd: a datagram socket as NOTIFY_SOCKET and WATCHDOG_USEC.
+/// The daemon must say READY=1 (after its loop ticked), ping WATCHDOG=1 at least every third of
+/// the period, and say STOPPING=1 on SIGTERM.
+#[test]
+fn sd_notify_ready_watchdog_and_stopping() {
+    use std::os::unix::net::UnixDatagram;
+    let inst = instance();
+    let dir = tempfile::tempdir().unwrap();
+    let sock_path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(20)))
+        .unwrap();
+    let mut daemon = Daemon::spawn_with_env(
+        &inst,
+        &[
+            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("WATCHDOG_USEC", "300000"),
+        ],
+    );
+    let mut buf = [0u8; 256];
+    let mut recv = || {
+        let n = sock.recv(&mut buf).expect("a notification from the daemon");
+        String::from_utf8_lossy(&buf[..n]).trim().to_owned()
+    };
+    let mut seen = Vec::new();
+    let start = Instant::now();
+    while seen.iter().filter(|m: &&String| *m == "WATCHDOG=1").count() < 5 {
+        seen.push(recv());
+        assert!(start.elapsed() < Duration::from_secs(20), "{seen:?}");
+    }
+    assert_eq!(
+        seen.iter().filter(|m| *m == "READY=1").count(),
+        1,
+        "{seen:?}"
+    );
+    let first_ready = seen.iter().position(|m| m == "READY=1").unwrap();
+    assert!(first_ready < 2, "READY=1 comes first: {seen:?}");
+    assert!(daemon.terminate().success());
+    let mut rest = Vec::new();
+    sock.set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    while let Ok(n) = sock.recv(&mut buf) {
+        rest.push(String::from_utf8_lossy(&buf[..n]).trim().to_owned());
+    }
+    assert!(rest.iter().any(|m| m == "STOPPING=1"), "{rest:?}");
+}
+
+/// A collision through the daemon: pushing into the block in position control raises a force
+/// fault, the observation ends the episode as `EpisodeEnd::Fault` / `FaultCode::ForceLimit`,
+/// a new episode is rejected until a reset, and the reset clears the fault.
+#[test]
+fn force_fault_over_ipc_ends_episode_and_needs_reset() {
+    use shared::messages::FaultCode;
+    let inst = instance();
+    let mut daemon = Daemon::spawn(&inst);
+    let c = connect(&inst);
+    // Beside the slot above the block top (as in tests/sim_law.rs).
+    let mut above_block = start_pose();
+    above_block.position.x += 0.02;
+    above_block.position.z -= 0.015;
+    let mut r = request(CommandKind::Reset);
+    r.pose = above_block.to_array();
+    assert_eq!(c.command(&r, TIMEOUT).unwrap().reply, ReplyCode::Ok.code());
+    let mut s = request(CommandKind::StartEpisode);
+    s.episode = 9;
+    s.lockstep = 1;
+    assert_eq!(c.command(&s, TIMEOUT).unwrap().reply, ReplyCode::Ok.code());
+    let mut into_block = above_block;
+    into_block.position.z -= 0.03;
+    let mut end = None;
+    for seq in 1..=200 {
+        let mut a = Action::hold(9, seq, into_block.to_array());
+        a.controller[6] = 1.0; // stiff
+        a.controller[8..14].copy_from_slice(&[1.0; 6]); // S = 1
+        let o = c.step(&a, WaitMode::Event, TIMEOUT).unwrap();
+        if o.episode_end != EpisodeEnd::None.code() {
+            end = Some(o);
+            break;
+        }
+    }
+    let o = end.expect("pushing 30 mm into the block must end in a force fault");
+    assert_eq!(o.episode_end, EpisodeEnd::Fault.code());
+    assert_eq!(o.fault, FaultCode::ForceLimit.code());
+    assert!(o.wrench_peak[..3].iter().any(|w| *w > 50.0), "{o:?}");
+    let st = c.command(&request(CommandKind::Status), TIMEOUT).unwrap();
+    assert_eq!(st.supervisor_state, SupervisorState::Fault.code());
+    s.episode = 10;
+    let again = c.command(&s, TIMEOUT).unwrap();
+    assert_eq!(again.reply, ReplyCode::Rejected.code(), "{again:?}");
+    r.pose = start_pose().to_array();
+    let reset = c.command(&r, TIMEOUT).unwrap();
+    assert_eq!(reset.reply, ReplyCode::Ok.code());
+    assert_eq!(reset.supervisor_state, SupervisorState::Idle.code());
+    assert_eq!(c.command(&s, TIMEOUT).unwrap().reply, ReplyCode::Ok.code());
     assert!(daemon.terminate().success());
 }

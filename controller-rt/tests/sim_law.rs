@@ -66,10 +66,22 @@ fn step_response_tracks_subgoal_with_bounded_overshoot() {
     let x: Vec<f64> = obs.iter().map(|o| o.pose[0] - start.position.x).collect();
     let max = x.iter().cloned().fold(f64::MIN, f64::max);
     let last = *x.last().unwrap();
-    eprintln!("step 10 mm: final {:.4} mm, max {:.4} mm", last * 1e3, max * 1e3);
-    assert!((last - 0.010).abs() < 5e-4, "final error {} m", last - 0.010);
+    eprintln!(
+        "step 10 mm: final {:.4} mm, max {:.4} mm",
+        last * 1e3,
+        max * 1e3
+    );
+    assert!(
+        (last - 0.010).abs() < 5e-4,
+        "final error {} m",
+        last - 0.010
+    );
     // Documented bound (docs/controller.md): overshoot below 5% of the step.
-    assert!(max < 0.010 * 1.05, "overshoot {:.2}%", (max / 0.010 - 1.0) * 100.0);
+    assert!(
+        max < 0.010 * 1.05,
+        "overshoot {:.2}%",
+        (max / 0.010 - 1.0) * 100.0
+    );
     // Orientation is held while translating.
     let p = Pose::from_array(obs.last().unwrap().pose).unwrap();
     assert!(p.angle_to(&start) < 0.01, "{}", p.angle_to(&start));
@@ -86,13 +98,15 @@ fn pure_force_control_regulates_contact_force_within_10_percent() {
     let sel = [1.0, 1.0, 0.0, 1.0, 1.0, 1.0];
     let obs = run(&mut c, &mut r, 100, &start, 1.0, sel, f_g);
     let tail = &obs[obs.len() - 20..];
-    for o in &obs { eprintln!("z {:.5} fz {:.3} peak {:.3}", o.pose[2], o.wrench[2], o.wrench_peak[2]); }
     let mean = tail.iter().map(|o| o.wrench[2]).sum::<f64>() / tail.len() as f64;
     eprintln!(
         "force control: mean f_z over the last 1 s {mean:.3} N (z {:.4} m)",
         tail[0].pose[2]
     );
     assert!((mean - 5.0).abs() < 0.5, "mean f_z {mean} N, f_g 5 N");
+    // Regulated, not a limit cycle: every 50 ms peak of the last second stays within 30%.
+    let peak = tail.iter().map(|o| o.wrench_peak[2]).fold(0.0, f64::max);
+    assert!(peak < 6.5, "peak f_z {peak} N");
 }
 
 #[test]

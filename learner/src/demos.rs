@@ -53,7 +53,7 @@ impl Demonstration {
             return Err(DemoError::whole(&source, "no samples"));
         }
         for (i, w) in times.windows(2).enumerate() {
-            if !w[0].is_finite() || !(w[1] > w[0]) {
+            if !w[0].is_finite() || w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
                 return Err(err(
                     i + 2,
                     "time",
@@ -207,41 +207,40 @@ pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Demonstration, DemoEr
     };
     let names = split(header);
     let find = |n: &str| names.iter().position(|c| c == n);
-    let (layout, time_col, pose_cols): (Layout, Option<usize>, Vec<usize>) =
-        if let Some(t) = find("timestamp").filter(|_| find(RTDE_POSE[0]).is_some()) {
-            let cols = RTDE_POSE
-                .iter()
-                .map(|n| {
-                    find(n).ok_or_else(|| {
-                        err(header_line, Some(n), "missing from the RTDE header".into())
-                    })
-                })
-                .collect::<Result<_, _>>()?;
-            (Layout::Rtde, Some(t), cols)
-        } else if find("x").is_some() {
-            let cols = QUAT_POSE
-                .iter()
-                .map(|n| {
-                    find(n).ok_or_else(|| {
-                        err(header_line, Some(n), "missing from the pose header".into())
-                    })
-                })
-                .collect::<Result<_, _>>()?;
-            (
-                Layout::Quaternion,
-                find("t").or_else(|| find("timestamp")),
-                cols,
-            )
-        } else {
-            return Err(err(
-                header_line,
-                None,
-                format!(
-                    "unknown header `{header}`: expected `timestamp,actual_TCP_pose_0..5` \
+    let (layout, time_col, pose_cols): (Layout, Option<usize>, Vec<usize>) = if let Some(t) =
+        find("timestamp").filter(|_| find(RTDE_POSE[0]).is_some())
+    {
+        let cols = RTDE_POSE
+            .iter()
+            .map(|n| {
+                find(n)
+                    .ok_or_else(|| err(header_line, Some(n), "missing from the RTDE header".into()))
+            })
+            .collect::<Result<_, _>>()?;
+        (Layout::Rtde, Some(t), cols)
+    } else if find("x").is_some() {
+        let cols = QUAT_POSE
+            .iter()
+            .map(|n| {
+                find(n)
+                    .ok_or_else(|| err(header_line, Some(n), "missing from the pose header".into()))
+            })
+            .collect::<Result<_, _>>()?;
+        (
+            Layout::Quaternion,
+            find("t").or_else(|| find("timestamp")),
+            cols,
+        )
+    } else {
+        return Err(err(
+            header_line,
+            None,
+            format!(
+                "unknown header `{header}`: expected `timestamp,actual_TCP_pose_0..5` \
                      (RTDE recorder) or `[t,]x,y,z,qx,qy,qz,qw`"
-                ),
-            ));
-        };
+            ),
+        ));
+    };
 
     let mut times = Vec::new();
     let mut poses = Vec::new();
@@ -252,16 +251,16 @@ pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Demonstration, DemoEr
             return Err(err(
                 line,
                 None,
-                format!(
-                    "{} columns, the header has {}",
-                    cells.len(),
-                    names.len()
-                ),
+                format!("{} columns, the header has {}", cells.len(), names.len()),
             ));
         }
         let num = |c: usize| -> Result<f64, DemoError> {
             let v: f64 = cells[c].parse().map_err(|_| {
-                err(line, Some(&names[c]), format!("`{}` is not a number", cells[c]))
+                err(
+                    line,
+                    Some(&names[c]),
+                    format!("`{}` is not a number", cells[c]),
+                )
             })?;
             if !v.is_finite() {
                 return Err(err(line, Some(&names[c]), format!("{v} is not finite")));
@@ -273,7 +272,7 @@ pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Demonstration, DemoEr
             None => times.len() as f64,
         };
         if let Some(&prev) = times.last()
-            && !(t > prev)
+            && t.partial_cmp(&prev) != Some(std::cmp::Ordering::Greater)
         {
             let name = time_col.map(|c| names[c].as_str());
             return Err(err(
@@ -282,7 +281,10 @@ pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Demonstration, DemoEr
                 format!("time {t} does not increase (line {prev_line} has {prev})"),
             ));
         }
-        let values = pose_cols.iter().map(|&c| num(c)).collect::<Result<Vec<_>, _>>()?;
+        let values = pose_cols
+            .iter()
+            .map(|&c| num(c))
+            .collect::<Result<Vec<_>, _>>()?;
         let pose = match layout {
             Layout::Rtde => Pose::from_ur(values.try_into().expect("6 columns")),
             Layout::Quaternion => Pose::from_array(values.try_into().expect("7 columns")),
@@ -321,7 +323,10 @@ pub fn load_all(paths: &[PathBuf]) -> Result<Vec<Demonstration>, DemoError> {
                 .collect();
             found.sort();
             if found.is_empty() {
-                return Err(DemoError::whole(p, "directory holds no *.csv demonstrations"));
+                return Err(DemoError::whole(
+                    p,
+                    "directory holds no *.csv demonstrations",
+                ));
             }
             files.extend(found);
         } else {
@@ -329,7 +334,10 @@ pub fn load_all(paths: &[PathBuf]) -> Result<Vec<Demonstration>, DemoError> {
         }
     }
     if files.is_empty() {
-        return Err(DemoError::whole("<arguments>", "no demonstration files given"));
+        return Err(DemoError::whole(
+            "<arguments>",
+            "no demonstration files given",
+        ));
     }
     files.iter().map(load).collect()
 }
@@ -452,9 +460,20 @@ pub mod synthetic {
     /// One demonstration at `rate_hz`: approach with the part tilted, tilt the corner into the
     /// groove, rotate upright while entering, push down to the seated pose (`goal`). Each of the
     /// four segments is a minimum-jerk motion (at rest at every waypoint, as a human pausing).
-    pub fn l_insertion(seed: u64, variation: &Variation, goal: &Pose, rate_hz: f64) -> Demonstration {
+    pub fn l_insertion(
+        seed: u64,
+        variation: &Variation,
+        goal: &Pose,
+        rate_hz: f64,
+    ) -> Demonstration {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut u = |b: f64| if b > 0.0 { rng.random_range(-b..b) } else { 0.0 };
+        let mut u = |b: f64| {
+            if b > 0.0 {
+                rng.random_range(-b..b)
+            } else {
+                0.0
+            }
+        };
         let tilt = |pitch_deg: f64, yaw_deg: f64| {
             UnitQuaternion::from_scaled_axis(Vector3::new(0.0, pitch_deg.to_radians(), 0.0))
                 * UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, yaw_deg.to_radians()))
@@ -492,7 +511,8 @@ pub mod synthetic {
             let n = (dur * rate_hz).round() as usize;
             let first = if seg == 0 { 0 } else { 1 };
             for k in first..=n {
-                let p = waypoints[seg].interpolate(&waypoints[seg + 1], min_jerk(k as f64 / n as f64));
+                let p =
+                    waypoints[seg].interpolate(&waypoints[seg + 1], min_jerk(k as f64 / n as f64));
                 let dp = Vector3::from_fn(|_, _| gauss(&mut noise_rng) * v.noise_m);
                 let dr = Vector3::from_fn(|_, _| gauss(&mut noise_rng) * v.noise_rad);
                 times.push(t0 + k as f64 / rate_hz);
@@ -508,7 +528,12 @@ pub mod synthetic {
     }
 
     /// `k` demonstrations with seeds `seed, seed + 1, ...`.
-    pub fn l_insertion_set(k: usize, seed: u64, variation: &Variation, rate_hz: f64) -> Vec<Demonstration> {
+    pub fn l_insertion_set(
+        k: usize,
+        seed: u64,
+        variation: &Variation,
+        rate_hz: f64,
+    ) -> Vec<Demonstration> {
         (0..k as u64)
             .map(|i| l_insertion(seed + i, variation, &goal(), rate_hz))
             .collect()

@@ -54,7 +54,10 @@ fn straight_to_the_goal_does_not_insert_an_l_part_and_ends() {
     eprintln!("straight line: {summary:?}");
     assert_ne!(summary.end, EpisodeEnd::Success, "{summary:?}");
     assert_eq!(t.truncated, summary.end == EpisodeEnd::TimeLimit);
-    assert!(env.step(&action, &mut obs).is_err(), "stepping after the end is an error");
+    assert!(
+        env.step(&action, &mut obs).is_err(),
+        "stepping after the end is an error"
+    );
 }
 
 #[test]
@@ -96,7 +99,12 @@ impl SubgoalPolicy for PlanFollower {
     fn uses_dmp_params(&self) -> bool {
         false
     }
-    fn begin_episode(&mut self, start: &Pose, _: &Pose, _: &[f64; DMP_PARAMS]) -> anyhow::Result<()> {
+    fn begin_episode(
+        &mut self,
+        start: &Pose,
+        _: &Pose,
+        _: &[f64; DMP_PARAMS],
+    ) -> anyhow::Result<()> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         self.plan = self.expert.plan(&self.sim, start, &mut rng, false).commands;
         self.step = 0;
@@ -124,15 +132,14 @@ fn following_the_expert_path_succeeds() {
     let mut obs = vec![0.0f32; OBSERVATION_DIM];
     env.reset(Some(5), &mut obs).unwrap();
     let action = stiff_position_action(14);
-    let mut total = 0.0;
-    loop {
+    let last = loop {
         let t = env.step(&action, &mut obs).unwrap();
-        total += t.reward;
         if t.terminated || t.truncated {
-            break;
+            break t;
         }
-    }
+    };
     let summary = *env.last_episode().unwrap();
     assert_eq!(summary.end, EpisodeEnd::Success, "{summary:?}");
-    assert!(total > 100.0, "success bonus missing: {total}");
+    assert!(last.terminated && !last.truncated);
+    assert!(last.reward > 90.0, "success bonus missing: {}", last.reward);
 }

@@ -153,7 +153,10 @@ fn corrupted_file_is_a_clear_error() {
     let err = trainer(3).load_checkpoint(&ck).unwrap_err();
     let msg = err.to_string();
     assert!(matches!(err, CheckpointError::Corrupt { .. }), "{msg}");
-    assert!(msg.contains("critic.safetensors") && msg.contains("hash"), "{msg}");
+    assert!(
+        msg.contains("critic.safetensors") && msg.contains("hash"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -190,7 +193,10 @@ fn mismatched_config_names_the_differing_fields() {
     let err = other.load_checkpoint(&ck).unwrap_err();
     let msg = err.to_string();
     assert!(matches!(err, CheckpointError::Mismatch { .. }), "{msg}");
-    assert!(msg.contains("sac.gamma") && msg.contains("sac.hidden"), "{msg}");
+    assert!(
+        msg.contains("sac.gamma") && msg.contains("sac.hidden"),
+        "{msg}"
+    );
     // The device choice is not part of the identity.
     let cuda = SacConfig {
         cuda: true,

@@ -53,7 +53,10 @@ fn kill_9_then_resume_continues_from_the_last_checkpoint() {
     let root = out.join("checkpoints");
 
     let mut child = learner(&out, &cfg, 1_000_000, false).spawn().unwrap();
-    assert!(wait_for_checkpoint(&root, &mut child), "no checkpoint appeared");
+    assert!(
+        wait_for_checkpoint(&root, &mut child),
+        "no checkpoint appeared"
+    );
     // SIGKILL: no handler runs.
     child.kill().unwrap();
     child.wait().unwrap();
@@ -90,10 +93,19 @@ fn sigterm_writes_a_checkpoint_before_exiting() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("learner.toml");
     // No periodic checkpoints: only the signal writes one.
-    std::fs::write(&cfg, CONFIG.replace("checkpoint_every = 100", "checkpoint_every = 0")).unwrap();
+    std::fs::write(
+        &cfg,
+        CONFIG.replace("checkpoint_every = 100", "checkpoint_every = 0"),
+    )
+    .unwrap();
     let out = dir.path().join("run");
     let mut child = learner(&out, &cfg, 1_000_000, false).spawn().unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    // The header line is printed after the signal handlers are installed.
+    let mut header = String::new();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    std::io::BufRead::read_line(&mut stdout, &mut header).unwrap();
+    assert!(header.starts_with("SAC Pendulum-v1"), "{header}");
+    std::thread::sleep(Duration::from_millis(300));
     // SAFETY: kill(2) on our own child's pid.
     let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     assert_eq!(rc, 0);

@@ -26,7 +26,10 @@ fn sac_solves_pendulum_in_2_of_3_seeds() {
         let eval_seed = 1_000_000 + seed * 1000;
         let r = evaluate(&mut tr.agent, &mut Pendulum::new(eval_seed), 10, eval_seed).unwrap();
         let mean = r.iter().sum::<f64>() / r.len() as f64;
-        println!("seed {seed}: mean {mean:.1} in {:.1} s: {r:.0?}", t.elapsed().as_secs_f64());
+        println!(
+            "seed {seed}: mean {mean:.1} in {:.1} s: {r:.0?}",
+            t.elapsed().as_secs_f64()
+        );
         if mean >= -200.0 {
             solved += 1;
         }

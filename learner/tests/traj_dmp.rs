@@ -20,13 +20,26 @@ fn fit(d: &Demonstration) -> CartesianDmp {
 fn rms(a: &[Pose], b: &[Pose]) -> (f64, f64) {
     assert_eq!(a.len(), b.len());
     let n = a.len() as f64;
-    let p = a.iter().zip(b).map(|(x, y)| x.distance(y).powi(2)).sum::<f64>() / n;
-    let r = a.iter().zip(b).map(|(x, y)| x.angle_to(y).powi(2)).sum::<f64>() / n;
+    let p = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| x.distance(y).powi(2))
+        .sum::<f64>()
+        / n;
+    let r = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| x.angle_to(y).powi(2))
+        .sum::<f64>()
+        / n;
     (p.sqrt(), r.sqrt())
 }
 
 fn max_dev(a: &[Pose], b: &[Pose]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x.distance(y)).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.distance(y))
+        .fold(0.0, f64::max)
 }
 
 fn moved_goal() -> Pose {
@@ -48,9 +61,17 @@ fn fitted_dmp_reproduces_its_demonstration() {
     let target = resample(&d.times, &d.poses, dmp.resample_len);
     assert_eq!(r.poses.len(), target.len());
     let (p, q) = rms(&r.poses, &target);
-    println!("reproduction RMS: {:.3} mm, {:.4} deg", p * 1e3, q.to_degrees());
+    println!(
+        "reproduction RMS: {:.3} mm, {:.4} deg",
+        p * 1e3,
+        q.to_degrees()
+    );
     assert!(p < 1e-3, "position RMS {p} m");
-    assert!(q < 0.5f64.to_radians(), "orientation RMS {} deg", q.to_degrees());
+    assert!(
+        q < 0.5f64.to_radians(),
+        "orientation RMS {} deg",
+        q.to_degrees()
+    );
     // The demonstration really moves (the test is not trivially satisfied).
     assert!(d.poses[0].distance(d.poses.last().unwrap()) > 0.04);
     assert!(d.poses[0].angle_to(d.poses.last().unwrap()) > 20f64.to_radians());
@@ -70,7 +91,11 @@ fn a_changed_goal_and_start_are_reached_with_unit_quaternions() {
     let r = dmp.rollout(&RolloutOptions::new(start, goal)).unwrap();
     let end = r.poses.last().unwrap();
     assert!(r.poses[0].distance(&start) < 1e-12);
-    assert!(end.distance(&goal) < 1e-4, "goal missed by {} m", end.distance(&goal));
+    assert!(
+        end.distance(&goal) < 1e-4,
+        "goal missed by {} m",
+        end.distance(&goal)
+    );
     assert!(
         end.angle_to(&goal) < 0.1f64.to_radians(),
         "goal orientation missed by {} deg",
@@ -110,7 +135,10 @@ fn rollout_does_not_depend_on_the_step_size() {
         .fold(0.0, f64::max);
     println!("step halved: {a:e} m; spacing halved too: {b:e} m, {ang:e} rad");
     assert!(a < 1e-4 && b < 1e-4, "{a} {b}");
-    assert!(a < 1e-6 && b < 1e-6, "RK4 should be far inside the bar: {a} {b}");
+    assert!(
+        a < 1e-6 && b < 1e-6,
+        "RK4 should be far inside the bar: {a} {b}"
+    );
     assert!(ang < 1e-6);
     // A single Euler-size step (no substeps, coarse spacing) must still be close: RK4 at h sqrt(K)
     // = 0.16.
@@ -150,10 +178,23 @@ fn coupling_deflects_the_path_locally_and_keeps_the_goal() {
         .map(|(c, v)| c.position.z - v.position.z)
         .fold(0.0, f64::min);
     let dx_max = dx.iter().copied().fold(0.0, f64::max);
-    println!("coupling: max dx {:.3} mm (C/K = {:.3} mm)", dx_max * 1e3, expect * 1e3);
-    assert!(dx_max > 0.3 * expect && dx_max < 1.5 * expect, "{dx_max} vs {expect}");
-    assert!(dz_max < -0.3 * expect, "z deflection {dz_max} should follow C_z < 0");
-    assert!(dx.iter().all(|&v| v > -1e-7), "+C_x must not push towards -x");
+    println!(
+        "coupling: max dx {:.3} mm (C/K = {:.3} mm)",
+        dx_max * 1e3,
+        expect * 1e3
+    );
+    assert!(
+        dx_max > 0.3 * expect && dx_max < 1.5 * expect,
+        "{dx_max} vs {expect}"
+    );
+    assert!(
+        dz_max < -0.3 * expect,
+        "z deflection {dz_max} should follow C_z < 0"
+    );
+    assert!(
+        dx.iter().all(|&v| v > -1e-7),
+        "+C_x must not push towards -x"
+    );
     // Rotation about base y in the sign of C_ry.
     let ry = coupled
         .poses
@@ -189,7 +230,10 @@ fn omega_changes_the_shape_globally_and_keeps_the_goal() {
     let coupling = run(Variant::CouplingOnly);
     let both = run(Variant::Both);
     let vanilla2 = run(Variant::Vanilla);
-    assert_eq!(vanilla2.poses, vanilla.poses, "vanilla ignores both parameters");
+    assert_eq!(
+        vanilla2.poses, vanilla.poses,
+        "vanilla ignores both parameters"
+    );
     let spread = dmp.weight_spread()[0];
     let dev_omega = max_dev(&omega.poses, &vanilla.poses);
     let dev_coupling = max_dev(&coupling.poses, &vanilla.poses);
@@ -201,7 +245,13 @@ fn omega_changes_the_shape_globally_and_keeps_the_goal() {
     );
     // Documented effect: x moves by ~ delta omega_scale sigma s, in the sign of delta.
     assert!(dev_omega > 0.2 * 0.5 * spread, "{dev_omega}");
-    assert!(omega.poses.iter().zip(&vanilla.poses).all(|(a, b)| a.position.x - b.position.x > -1e-7));
+    assert!(
+        omega
+            .poses
+            .iter()
+            .zip(&vanilla.poses)
+            .all(|(a, b)| a.position.x - b.position.x > -1e-7)
+    );
     assert!(dev_omega > 3.0 * dev_coupling, "omega is the global change");
     assert!(max_dev(&both.poses, &vanilla.poses) > dev_omega * 0.9);
     for r in [&omega, &coupling, &both] {
@@ -265,23 +315,71 @@ fn profile_save_load_round_trip_gives_identical_rollouts() {
     let back = Profile::load(&path).unwrap();
     assert_eq!(back, profile);
     let p = AdmpParams::from_action(&[0.3; 12]);
-    let a = profile.admp.adapt(demos[0].poses[0], moved_goal(), &p, Variant::Both, |_| {});
-    let b = back.admp.adapt(demos[0].poses[0], moved_goal(), &p, Variant::Both, |_| {});
+    let a = profile
+        .admp
+        .adapt(demos[0].poses[0], moved_goal(), &p, Variant::Both, |_| {});
+    let b = back
+        .admp
+        .adapt(demos[0].poses[0], moved_goal(), &p, Variant::Both, |_| {});
     assert_eq!(a.unwrap(), b.unwrap());
 
     // A corrupted value is named by its field path.
     let text = std::fs::read_to_string(&path).unwrap();
     let bad = text.replacen("\"duration\": ", "\"duration\": -", 1);
     let e = Profile::parse(&bad, "p.json").unwrap_err().to_string();
-    assert!(e.contains("p.json") && e.contains("dmps[0].duration"), "{e}");
-    let e = Profile::parse("{\"format\": 3", "p.json").unwrap_err().to_string();
+    assert!(
+        e.contains("p.json") && e.contains("dmps[0].duration"),
+        "{e}"
+    );
+    let e = Profile::parse("{\"format\": 3", "p.json")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("p.json:1:"), "{e}");
 }
 
 #[test]
 fn too_few_samples_for_the_basis_is_an_error_naming_the_source() {
     let d = demo(7);
-    let short = Demonstration::new("short.csv", d.times[..20].to_vec(), d.poses[..20].to_vec()).unwrap();
-    let e = CartesianDmp::fit(&[short], &FitOptions::default()).unwrap_err().to_string();
-    assert!(e.contains("short.csv") && e.contains("20 samples") && e.contains("50 basis"), "{e}");
+    let short =
+        Demonstration::new("short.csv", d.times[..20].to_vec(), d.poses[..20].to_vec()).unwrap();
+    let e = CartesianDmp::fit(&[short], &FitOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("short.csv") && e.contains("20 samples") && e.contains("50 basis"),
+        "{e}"
+    );
+}
+
+/// The simulator's scripted demonstrations of the base task (RTDE-recorder layout), when the
+/// `sim` crate has written them to `configs/demos/`; skipped (with a note) otherwise.
+#[test]
+fn simulator_demonstrations_fit_to_the_reproduction_bar() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/demos");
+    if !dir.is_dir() {
+        println!("{} absent: nothing to fit", dir.display());
+        return;
+    }
+    let demos = learner::demos::load_all(&[dir]).unwrap();
+    for d in &demos {
+        let dmp = fit(d);
+        let mut o = RolloutOptions::new(dmp.start, dmp.goal);
+        o.horizon = 1.0;
+        let r = dmp.rollout(&o).unwrap();
+        let (p, q) = rms(&r.poses, &d.resampled(dmp.resample_len));
+        println!("{}: {:.3} mm, {:.3} deg", d.source, p * 1e3, q.to_degrees());
+        assert!(
+            p < 1e-3 && q < 0.5f64.to_radians(),
+            "{}: {p} m {q} rad",
+            d.source
+        );
+        let goal = moved_goal();
+        let end = *dmp
+            .rollout(&RolloutOptions::new(dmp.start, goal))
+            .unwrap()
+            .poses
+            .last()
+            .unwrap();
+        assert!(end.distance(&goal) < 1e-4);
+    }
 }

@@ -154,16 +154,18 @@ impl Sim {
         let mut part_colliders = Vec::new();
         for piece in &geometry.part {
             let (pose, shape) = piece.shape();
-            part_colliders.push(colliders.insert_with_parent(
-                ColliderBuilder::new(shape)
-                    .position(pose)
-                    .density(density as f32)
-                    .friction(task.part.friction as f32)
-                    .contact_skin(0.0)
-                    .build(),
-                part,
-                &mut bodies,
-            ));
+            part_colliders.push(
+                colliders.insert_with_parent(
+                    ColliderBuilder::new(shape)
+                        .position(pose)
+                        .density(density as f32)
+                        .friction(task.part.friction as f32)
+                        .contact_skin(0.0)
+                        .build(),
+                    part,
+                    &mut bodies,
+                ),
+            );
         }
 
         // The wrist: all six axes free, each held by a force-based spring-damper motor (absolute
@@ -271,10 +273,9 @@ impl Sim {
             p.set_angvel(rapier3d::math::Vector::ZERO, true);
         }
         self.servo.reset(*tcp_pose);
-        // Contacts of the old pose are stale: drop them by rebuilding the collision state.
-        self.narrow_phase = NarrowPhase::new();
-        self.broad_phase = BroadPhaseBvh::new();
-        self.islands = IslandManager::new();
+        // The collision state is kept (replacing the island manager or the phases would orphan
+        // the bodies): the next step recomputes every contact from the new poses, since contact
+        // recycling is off.
         self.ticks = 0;
         self.sensor.reset_filter();
         self.measure();
@@ -283,8 +284,13 @@ impl Sim {
     }
 
     /// Advances one 2 ms control tick with `command` as the servo target (TCP pose, base frame).
+    /// A command with a non-finite component is ignored (the servo holds its pose), as a robot
+    /// controller rejects it, so a NaN cannot poison the physics state.
     pub fn step(&mut self, command: &Pose) -> &Sensors {
-        let tcp = *self.servo.update(command);
+        let finite = command.position.iter().all(|v| v.is_finite())
+            && command.orientation.coords.iter().all(|v| v.is_finite());
+        let command = if finite { *command } else { self.servo.pose };
+        let tcp = *self.servo.update(&command);
         let next = to_rpose(&self.geometry.to_fixture(&tcp));
         self.bodies[self.flange].set_next_kinematic_position(next);
         self.pipeline.step(

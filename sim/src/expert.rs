@@ -151,11 +151,8 @@ impl Expert {
             1.0
         };
         // A small constant offset of the in-groove waypoints (x and up only: down is the floor).
-        let groove_offset = Vector3::new(
-            n(rng, ex.groove_noise),
-            0.0,
-            n(rng, ex.groove_noise).abs(),
-        );
+        let groove_offset =
+            Vector3::new(n(rng, ex.groove_noise), 0.0, n(rng, ex.groove_noise).abs());
         let axis = self.path.entry_axis;
         let along = |h: f64| axis * (h / axis.z.max(0.1));
         let bottom = self.path.pose(g, tilt);
@@ -183,7 +180,14 @@ impl Expert {
         let free = ex.free_speed * speed_scale;
         let slow = ex.contact_speed * speed_scale;
         let ang = ex.angular_speed * speed_scale;
-        push_phase(&mut plan, Phase::Approach, &[*start, above, mouth], free, ang * 3.0, 0.2);
+        push_phase(
+            &mut plan,
+            Phase::Approach,
+            &[*start, above, mouth],
+            free,
+            ang * 3.0,
+            0.2,
+        );
         push_phase(&mut plan, Phase::Enter, &[mouth, bottom], slow, ang, 0.1);
         let mut rotate = vec![bottom];
         for &(th, _) in &self.path.lifts {
@@ -276,7 +280,10 @@ pub fn replay(sim: &mut Sim, commands: &[Pose], hold_ticks: usize) -> Replay {
     sim.reset(first);
     let limit = sim.task().max_wrench;
     let last = *commands.last().unwrap_or(first);
-    for cmd in commands.iter().chain(std::iter::repeat_n(&last, hold_ticks)) {
+    for cmd in commands
+        .iter()
+        .chain(std::iter::repeat_n(&last, hold_ticks))
+    {
         let s = sim.step(cmd);
         update_max(&mut out.max_wrench, &s.wrench);
         update_max(&mut out.max_true_wrench, &s.truth.wrench);
@@ -296,13 +303,12 @@ actual_TCP_pose_3,actual_TCP_pose_4,actual_TCP_pose_5";
 pub fn write_csv(path: &Path, samples: &[(f64, Pose)], decimate: usize) -> anyhow::Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
     if let Some(dir) = dir {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let tmp = path.with_extension("csv.tmp");
     {
-        let file = std::fs::File::create(&tmp)
-            .with_context(|| format!("creating {}", tmp.display()))?;
+        let file =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let mut w = std::io::BufWriter::new(file);
         writeln!(w, "{CSV_HEADER}")?;
         let step = decimate.max(1);
@@ -337,7 +343,10 @@ pub fn read_csv(path: &Path) -> anyhow::Result<Vec<(f64, Pose)>> {
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
     let find = |name: &str| {
         cols.iter().position(|c| *c == name).ok_or_else(|| {
-            anyhow::anyhow!("{}:1: column `{name}` is missing from the header", path.display())
+            anyhow::anyhow!(
+                "{}:1: column `{name}` is missing from the header",
+                path.display()
+            )
         })
     };
     let t_col = find("timestamp")?;
@@ -367,8 +376,8 @@ pub fn read_csv(path: &Path) -> anyhow::Result<Vec<(f64, Pose)>> {
         for (k, &c) in pose_cols.iter().enumerate() {
             ur[k] = get(c, &format!("actual_TCP_pose_{k}"))?;
         }
-        let pose = Pose::from_ur(ur)
-            .map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1))?;
+        let pose =
+            Pose::from_ur(ur).map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1))?;
         out.push((t, pose));
     }
     anyhow::ensure!(!out.is_empty(), "{}: no samples", path.display());
@@ -395,7 +404,11 @@ pub fn resample_to_ticks(samples: &[(f64, Pose)]) -> Vec<Pose> {
         }
         let (ta, pa) = samples[j];
         let (tb, pb) = samples[j + 1];
-        let u = if tb > ta { ((t - ta) / (tb - ta)).clamp(0.0, 1.0) } else { 1.0 };
+        let u = if tb > ta {
+            ((t - ta) / (tb - ta)).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
         out.push(pa.interpolate(&pb, u));
     }
     out

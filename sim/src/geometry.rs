@@ -217,10 +217,7 @@ impl TaskGeometry {
                 fixture.push(Piece::from_box([0.0, -ym, z], [x_right, ym, zb]));
             }
             fixture.push(Piece::from_box([q.depth, -ym, zb], [x_right, ym, zt]));
-            fixture.push(Piece::from_box(
-                [0.0, q.width / 2.0, zb],
-                [q.depth, ym, zt],
-            ));
+            fixture.push(Piece::from_box([0.0, q.width / 2.0, zb], [q.depth, ym, zt]));
             fixture.push(Piece::from_box(
                 [0.0, -ym, zb],
                 [q.depth, -q.width / 2.0, zt],
@@ -314,9 +311,4 @@ pub(crate) fn to_rpose(p: &Pose) -> RPose {
 
 pub(crate) fn from_rpose(p: &RPose) -> Pose {
     Pose::new(from_rvec(p.translation), from_rquat(p.rotation))
-}
-
-/// Fixture-frame pose -> rapier pose (for tools and tests).
-pub fn to_rpose_pub(p: &Pose) -> RPose {
-    to_rpose(p)
 }

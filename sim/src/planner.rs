@@ -43,10 +43,11 @@ fn edges(c: &[Vector3<f64>; 8]) -> [Vector3<f64>; 3] {
 }
 
 fn project(c: &[Vector3<f64>; 8], axis: &Vector3<f64>) -> (f64, f64) {
-    c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-        let d = p.dot(axis);
-        (lo.min(d), hi.max(d))
-    })
+    c.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            let d = p.dot(axis);
+            (lo.min(d), hi.max(d))
+        })
 }
 
 /// Largest separation of the projections of two parallelepipeds over the SAT axes (<= 0 when
@@ -136,8 +137,14 @@ pub fn plan(g: &TaskGeometry, margin: f64, max_tilt: f64) -> anyhow::Result<LPat
         .map(|c| (*c, inv * c))
         .filter(|(_, u)| u.z < -1e-6)
         .collect();
-    let reach = below.iter().map(|(_, u)| u.x).fold(f64::NEG_INFINITY, f64::max);
-    anyhow::ensure!(reach.is_finite(), "the part has no corner below the fixture top");
+    let reach = below
+        .iter()
+        .map(|(_, u)| u.x)
+        .fold(f64::NEG_INFINITY, f64::max);
+    anyhow::ensure!(
+        reach.is_finite(),
+        "the part has no corner below the fixture top"
+    );
     // Pivot: the top corner of the toe that reaches furthest (toe-down tilts swing the rest of
     // the part up and back, away from floor and lip).
     let pivot = below
@@ -157,8 +164,9 @@ pub fn plan(g: &TaskGeometry, margin: f64, max_tilt: f64) -> anyhow::Result<LPat
         }
         None
     };
-    let slide_lift = lift_at(0.0, slide_out)
-        .ok_or_else(|| anyhow::anyhow!("the upright part does not fit in the slot beside the lip"))?;
+    let slide_lift = lift_at(0.0, slide_out).ok_or_else(|| {
+        anyhow::anyhow!("the upright part does not fit in the slot beside the lip")
+    })?;
     // The slide into the pockets at that lift.
     let n = ((-slide_out) / 0.00025).ceil() as usize;
     for i in 0..=n {
@@ -201,7 +209,10 @@ pub fn plan(g: &TaskGeometry, margin: f64, max_tilt: f64) -> anyhow::Result<LPat
         let n = (height / 0.0005).ceil() as usize;
         for i in 0..=n {
             let h = height * i as f64 / n as f64;
-            let p = Pose::new(base.position + axis * (h / axis.z.max(0.1)), base.orientation);
+            let p = Pose::new(
+                base.position + axis * (h / axis.z.max(0.1)),
+                base.orientation,
+            );
             let c = clearance(g, &p);
             anyhow::ensure!(
                 c >= margin,
@@ -222,7 +233,11 @@ impl LPath {
             let (t0, l0) = w[0];
             let (t1, l1) = w[1];
             if theta <= t0 && theta >= t1 {
-                let s = if t0 > t1 { (theta - t1) / (t0 - t1) } else { 0.0 };
+                let s = if t0 > t1 {
+                    (theta - t1) / (t0 - t1)
+                } else {
+                    0.0
+                };
                 return l1 + s * (l0 - l1);
             }
         }
@@ -236,6 +251,12 @@ impl LPath {
 
     /// The pose during the slide into the pockets: `u = 0` beside the lip, `u = 1` above the seat.
     pub fn slide_pose(&self, g: &TaskGeometry, u: f64) -> Pose {
-        family_pose(g, &self.pivot, 0.0, self.slide_out * (1.0 - u), self.slide_lift)
+        family_pose(
+            g,
+            &self.pivot,
+            0.0,
+            self.slide_out * (1.0 - u),
+            self.slide_lift,
+        )
     }
 }

@@ -106,22 +106,32 @@ mod tests {
             ..SensorParams::default()
         };
         let mut s = FtSensor::new(&raw);
-        let xs: Vec<f64> = (0..20_000).map(|_| s.sample(&[0.0; 6], &mut rng)[0]).collect();
+        let xs: Vec<f64> = (0..20_000)
+            .map(|_| s.sample(&[0.0; 6], &mut rng)[0])
+            .collect();
         let (m, sd) = stats(&xs);
         assert!(m.abs() < 0.01, "{m}");
-        assert!((sd - raw.force_noise_std).abs() < 0.05 * raw.force_noise_std, "{sd}");
+        assert!(
+            (sd - raw.force_noise_std).abs() < 0.05 * raw.force_noise_std,
+            "{sd}"
+        );
 
         let filtered = SensorParams {
             filter_cutoff_hz: 20.0,
             ..raw.clone()
         };
         let mut s = FtSensor::new(&filtered);
-        let xs: Vec<f64> = (0..20_000).map(|_| s.sample(&[0.0; 6], &mut rng)[0]).collect();
+        let xs: Vec<f64> = (0..20_000)
+            .map(|_| s.sample(&[0.0; 6], &mut rng)[0])
+            .collect();
         let (_, sd_f) = stats(&xs);
         // First-order filter of white noise: variance ratio alpha / (2 - alpha).
         let a = s.alpha();
         let expected = raw.force_noise_std * (a / (2.0 - a)).sqrt();
-        assert!((sd_f - expected).abs() < 0.1 * expected, "{sd_f} vs {expected}");
+        assert!(
+            (sd_f - expected).abs() < 0.1 * expected,
+            "{sd_f} vs {expected}"
+        );
     }
 
     #[test]

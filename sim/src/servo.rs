@@ -68,13 +68,19 @@ impl Servo {
         // Braking distance: v^2 / (2 a) <= |e|, so the lag never overshoots a target at rest.
         let brake_lin = (2.0 * p.max_linear_acceleration * norm3(&e[..3])).sqrt();
         let brake_ang = (2.0 * p.max_angular_acceleration * norm3(&e[3..])).sqrt();
-        clamp_norm(&mut desired[..3], p.max_linear_speed.min(brake_lin.max(1e-9)));
-        clamp_norm(&mut desired[3..], p.max_angular_speed.min(brake_ang.max(1e-9)));
+        clamp_norm(
+            &mut desired[..3],
+            p.max_linear_speed.min(brake_lin.max(1e-9)),
+        );
+        clamp_norm(
+            &mut desired[3..],
+            p.max_angular_speed.min(brake_ang.max(1e-9)),
+        );
         let mut dv: [f64; 6] = std::array::from_fn(|i| desired[i] - self.twist[i]);
         clamp_norm(&mut dv[..3], p.max_linear_acceleration * dt);
         clamp_norm(&mut dv[3..], p.max_angular_acceleration * dt);
-        for i in 0..6 {
-            self.twist[i] += dv[i];
+        for (v, d) in self.twist.iter_mut().zip(dv) {
+            *v += d;
         }
         // Do not step past the target in one tick (the braking bound is a continuous-time bound).
         for (range, err) in [(0..3, norm3(&e[..3])), (3..6, norm3(&e[3..]))] {

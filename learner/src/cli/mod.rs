@@ -3,6 +3,9 @@
 use clap::{Parser, Subcommand};
 
 mod sac;
+mod skill;
+mod train;
+mod traj;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -19,14 +22,24 @@ pub struct Cli {
 pub enum Command {
     /// Print the libtorch build in use and run a tiny training step (checks the installation).
     Doctor,
+    /// Learn a new insertion task on the embedded simulator (progress bar, run directory,
+    /// checkpoints, learning curve).
+    Train(train::TrainArgs),
     /// Soft Actor-Critic: validation experiments (Pendulum-v1) and the update benchmark.
     Sac(sac::SacArgs),
+    /// Trajectory learning: fit DMPs to demonstrations, adapt them (ADMP), plot, benchmark.
+    Traj(traj::TrajArgs),
+    /// The HGCIL skill policy: train, evaluate closed loop, benchmark.
+    Skill(skill::SkillArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Doctor => doctor(),
+        Command::Train(args) => train::run(args),
         Command::Sac(args) => sac::run(args),
+        Command::Traj(args) => traj::run(args),
+        Command::Skill(args) => skill::run(args),
     }
 }
 

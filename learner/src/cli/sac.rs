@@ -1,7 +1,7 @@
 //! `learner sac ...`: SAC experiments on the validation environment, and the update benchmark.
 
 use crate::env::{Environment, Pendulum};
-use crate::sac::train::{install_signal_handlers, stop_requested};
+use crate::sac::train::{install_signal_handlers, stop_requested, tune_allocator};
 use crate::sac::{ReplayBuffer, Sac, Trainer, evaluate, rng::Stream};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -48,7 +48,9 @@ pub struct PendulumArgs {
     /// overrides the config.
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
-    /// libtorch intra-op threads (default: the available cores).
+    /// libtorch intra-op threads. Default: the available cores minus the load other processes
+    /// put on them (1-minute load average), at least 1; OpenMP threads that must share cores
+    /// with other work spin and run several times slower than one thread.
     #[arg(long)]
     pub threads: Option<i32>,
     /// Train on the CPU even when CUDA is available.
@@ -68,9 +70,45 @@ pub struct BenchArgs {
     pub threads: i32,
     #[arg(long)]
     pub cpu: bool,
+    /// Also time Stable-Baselines3's SAC update at the same sizes and threads (runs `python3`,
+    /// which must import stable_baselines3 and gymnasium; CPU).
+    #[arg(long)]
+    pub sb3: bool,
 }
 
+/// Times `SAC.train` of Stable-Baselines3 on a replay buffer of random transitions.
+/// argv: obs act updates threads.
+const SB3_BENCH: &str = r#"
+import sys, time
+import numpy as np, torch, gymnasium as gym
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import configure
+obs, act, n, threads = map(int, sys.argv[1:5])
+torch.set_num_threads(threads)
+class Box(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (obs,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (act,), np.float32)
+    def reset(self, seed=None, options=None):
+        return np.zeros(obs, np.float32), {}
+    def step(self, a):
+        return np.zeros(obs, np.float32), 0.0, False, False, {}
+cap = 10000
+model = SAC("MlpPolicy", Box(), buffer_size=cap, device="cpu", seed=0)
+model.set_logger(configure(None, [""]))
+rb, rng = model.replay_buffer, np.random.default_rng(0)
+rb.observations[:] = rng.uniform(-1, 1, rb.observations.shape)
+rb.next_observations[:] = rng.uniform(-1, 1, rb.next_observations.shape)
+rb.actions[:] = rng.uniform(-1, 1, rb.actions.shape)
+rb.rewards[:] = rng.uniform(-1, 0, rb.rewards.shape)
+rb.full = True
+model.train(gradient_steps=20, batch_size=256)
+t = time.perf_counter()
+model.train(gradient_steps=n, batch_size=256)
+print(n / (time.perf_counter() - t))
+"#;
+
 pub fn run(args: SacArgs) -> anyhow::Result<()> {
+    tune_allocator();
     match args.command {
         SacCommand::Pendulum(a) => pendulum(a),
         SacCommand::Bench(a) => bench(a),
@@ -79,9 +117,14 @@ pub fn run(args: SacArgs) -> anyhow::Result<()> {
 
 fn set_threads(threads: Option<i32>) {
     let n = threads.unwrap_or_else(|| {
-        std::thread::available_parallelism()
-            .map(|n| n.get() as i32)
-            .unwrap_or(1)
+        let cores = std::thread::available_parallelism()
+            .map(|n| n.get() as f64)
+            .unwrap_or(1.0);
+        let load = std::fs::read_to_string("/proc/loadavg")
+            .ok()
+            .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+            .unwrap_or(0.0);
+        (cores - load).round().max(1.0) as i32
     });
     tch::set_num_threads(n.max(1));
 }
@@ -127,7 +170,10 @@ fn pendulum(args: PendulumArgs) -> anyhow::Result<()> {
                 tr.counters.steps,
                 tr.counters.episodes
             ),
-            None => eprintln!("no checkpoint under {}: starting fresh", ckpt_root.display()),
+            None => eprintln!(
+                "no checkpoint under {}: starting fresh",
+                ckpt_root.display()
+            ),
         }
     }
     println!(
@@ -217,7 +263,10 @@ fn pendulum(args: PendulumArgs) -> anyhow::Result<()> {
         "threads": tch::get_num_threads(),
         "device": format!("{:?}", tr.agent.device),
     });
-    write_atomic(&out.join("result.json"), serde_json::to_string_pretty(&result)?.as_bytes())?;
+    write_atomic(
+        &out.join("result.json"),
+        serde_json::to_string_pretty(&result)?.as_bytes(),
+    )?;
     Ok(())
 }
 
@@ -231,7 +280,11 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     let cap = 10_000;
     let mut buf = ReplayBuffer::new(cap, args.obs, args.act);
     let mut rng = Stream::new(0, 99);
-    let (mut o, mut a, mut n) = (vec![0.0; args.obs], vec![0.0; args.act], vec![0.0; args.obs]);
+    let (mut o, mut a, mut n) = (
+        vec![0.0; args.obs],
+        vec![0.0; args.act],
+        vec![0.0; args.obs],
+    );
     for _ in 0..cap {
         o.iter_mut().for_each(|x| *x = rng.uniform(-1.0, 1.0));
         n.iter_mut().for_each(|x| *x = rng.uniform(-1.0, 1.0));
@@ -248,16 +301,58 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         let batch = buf.sample(b, &mut rng, agent.device);
         agent.update(&batch);
     }
-    let s = t.elapsed().as_secs_f64();
+    let ours = f64::from(args.updates) / t.elapsed().as_secs_f64();
     println!(
-        "SAC update (obs {}, act {}, batch {b}, hidden {:?}, {} threads, {:?}): {:.1} updates/s ({:.2} ms/update)",
+        "SAC update: obs {}, act {}, batch {b}, hidden {:?}, {} threads, load average {}",
         args.obs,
         args.act,
         cfg.hidden,
         tch::get_num_threads(),
-        agent.device,
-        f64::from(args.updates) / s,
-        1e3 * s / f64::from(args.updates)
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .split_whitespace()
+            .next()
+            .unwrap_or("?")
     );
+    println!("| implementation | device | updates/s | ms/update |");
+    println!("|---|---|---|---|");
+    println!(
+        "| learner (tch) | {:?} | {ours:.1} | {:.2} |",
+        agent.device,
+        1e3 / ours
+    );
+    if args.sb3 {
+        let out = std::process::Command::new("python3")
+            .arg("-c")
+            .arg(SB3_BENCH)
+            .args([
+                args.obs.to_string(),
+                args.act.to_string(),
+                args.updates.to_string(),
+                args.threads.to_string(),
+            ])
+            .output()
+            .context("running python3 for the Stable-Baselines3 benchmark")?;
+        if !out.status.success() {
+            bail!(
+                "Stable-Baselines3 benchmark failed ({}): {}",
+                out.status,
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        let text = String::from_utf8_lossy(&out.stdout);
+        let theirs: f64 = text
+            .lines()
+            .last()
+            .unwrap_or("")
+            .trim()
+            .parse()
+            .with_context(|| format!("Stable-Baselines3 benchmark printed {text:?}"))?;
+        println!(
+            "| Stable-Baselines3 | Cpu | {theirs:.1} | {:.2} |",
+            1e3 / theirs
+        );
+        println!("speed-up: {:.2}x", ours / theirs);
+    }
     Ok(())
 }

@@ -82,7 +82,13 @@ impl AdmpParams {
     /// From the 12 DMP dimensions of the action, `[C (6), delta-omega (6)]`; values are clamped
     /// to `[-1, 1]` (non-finite values become 0).
     pub fn from_action(a: &[f64; 12]) -> Self {
-        let c = |v: f64| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 };
+        let c = |v: f64| {
+            if v.is_finite() {
+                v.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        };
         Self {
             coupling: std::array::from_fn(|i| c(a[i])),
             omega: std::array::from_fn(|i| c(a[6 + i])),
@@ -90,13 +96,23 @@ impl AdmpParams {
     }
 
     pub fn to_action(&self) -> [f64; 12] {
-        std::array::from_fn(|i| if i < 6 { self.coupling[i] } else { self.omega[i - 6] })
+        std::array::from_fn(|i| {
+            if i < 6 {
+                self.coupling[i]
+            } else {
+                self.omega[i - 6]
+            }
+        })
     }
 
     /// Zeroes the components a variant does not use.
     pub fn masked(&self, v: Variant) -> Self {
         Self {
-            coupling: if v.uses_coupling() { self.coupling } else { [0.0; 6] },
+            coupling: if v.uses_coupling() {
+                self.coupling
+            } else {
+                [0.0; 6]
+            },
             omega: if v.uses_omega() { self.omega } else { [0.0; 6] },
         }
     }
@@ -156,10 +172,7 @@ impl Admp {
     }
 
     /// Fits one DMP per demonstration.
-    pub fn fit(
-        demos: &[crate::demos::Demonstration],
-        cfg: &DmpConfig,
-    ) -> Result<Self, DmpError> {
+    pub fn fit(demos: &[crate::demos::Demonstration], cfg: &DmpConfig) -> Result<Self, DmpError> {
         if demos.is_empty() {
             return Err(DmpError::NoDemonstrations);
         }

@@ -51,7 +51,11 @@ impl GaussianBasis {
         let mut sum = 0.0;
         for o in out.iter_mut() {
             let a = *o - max;
-            *o = if a < -NEGLIGIBLE_EXPONENT { 0.0 } else { a.exp() };
+            *o = if a < -NEGLIGIBLE_EXPONENT {
+                0.0
+            } else {
+                a.exp()
+            };
             sum += *o;
         }
         let scale = s / sum;

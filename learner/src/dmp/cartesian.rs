@@ -49,7 +49,10 @@ pub enum DmpError {
     #[error("the weight regression is singular (ridge {ridge}); raise `dmp.ridge`")]
     Singular { ridge: f64 },
     #[error("invalid rollout option `{field}`: {message}")]
-    BadOption { field: &'static str, message: String },
+    BadOption {
+        field: &'static str,
+        message: String,
+    },
     #[error("the rollout diverged (non-finite state at t = {t})")]
     Diverged { t: f64 },
 }
@@ -206,7 +209,10 @@ fn forcing_targets(
         .map(|p| so3::to_chart(&p.orientation, &gq))
         .collect();
     so3::unwrap(&mut phi);
-    if let Some(i) = phi.iter().position(|p| p.norm() > 1.9 * std::f64::consts::PI) {
+    if let Some(i) = phi
+        .iter()
+        .position(|p| p.norm() > 1.9 * std::f64::consts::PI)
+    {
         return Err(format!(
             "sample {i} is {:.1} deg from the goal orientation, past the range of the orientation \
              DMP",
@@ -252,7 +258,10 @@ impl CartesianDmp {
         if opts.resample_len < nb.max(3) {
             return Err(DmpError::BadOption {
                 field: "resample_len",
-                message: format!("{} is fewer than the {nb} basis functions", opts.resample_len),
+                message: format!(
+                    "{} is fewer than the {nb} basis functions",
+                    opts.resample_len
+                ),
             });
         }
         let canonical = CanonicalSystem::new(opts.alpha_s);
@@ -310,9 +319,12 @@ impl CartesianDmp {
             gram[(i, i)] += opts.ridge;
         }
         rhs *= scale;
-        let chol = gram.cholesky().ok_or(DmpError::Singular { ridge: opts.ridge })?;
+        let chol = gram
+            .cholesky()
+            .ok_or(DmpError::Singular { ridge: opts.ridge })?;
         let w = chol.solve(&rhs);
-        let weights: [Vec<f64>; 6] = std::array::from_fn(|dof| w.column(dof).iter().copied().collect());
+        let weights: [Vec<f64>; 6] =
+            std::array::from_fn(|dof| w.column(dof).iter().copied().collect());
         if weights.iter().flatten().any(|v| !v.is_finite()) {
             return Err(DmpError::Singular { ridge: opts.ridge });
         }
@@ -395,7 +407,11 @@ impl CartesianDmp {
         if !(dt.is_finite() && dt > 0.0) {
             return bad("dt", format!("{dt} must be positive"));
         }
-        if o.coupling.iter().chain(&o.weight_offsets).any(|v| !v.is_finite()) {
+        if o.coupling
+            .iter()
+            .chain(&o.weight_offsets)
+            .any(|v| !v.is_finite())
+        {
             return bad("coupling/weight_offsets", "must be finite".into());
         }
         let t_end = o.horizon * o.tau;
@@ -497,7 +513,11 @@ impl<'a> System<'a> {
         self.dmp.basis.regressors(s, r);
         let k = self.dmp.stiffness;
         let push = std::array::from_fn(|d| {
-            let f: f64 = self.dmp.weights[d].iter().zip(r.iter()).map(|(w, r)| w * r).sum();
+            let f: f64 = self.dmp.weights[d]
+                .iter()
+                .zip(r.iter())
+                .map(|(w, r)| w * r)
+                .sum();
             // sum_i r_i = s, so adding an offset to every weight adds offset * s to f.
             k * (f + self.o.weight_offsets[d] * s) + self.o.coupling[d] * s
         });
@@ -511,9 +531,9 @@ impl<'a> System<'a> {
         for i in 0..3 {
             let (x, v) = (y[i], y[3 + i]);
             dy[i] = v / tau;
-            dy[3 + i] =
-                (k * ((self.g[i] - x) - (self.g[i] - self.x0[i]) * s) + drive.push[i] - d * v)
-                    / tau;
+            dy[3 + i] = (k * ((self.g[i] - x) - (self.g[i] - self.x0[i]) * s) + drive.push[i]
+                - d * v)
+                / tau;
         }
         let phi = Vector3::new(y[6], y[7], y[8]);
         let eta = Vector3::new(y[9], y[10], y[11]);

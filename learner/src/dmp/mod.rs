@@ -11,8 +11,8 @@
 
 mod admp;
 mod basis;
-pub mod cartesian;
 mod canonical;
+pub mod cartesian;
 mod model;
 pub mod so3;
 

@@ -92,7 +92,8 @@ impl Profile {
             message,
         };
         let text = serde_json::to_string_pretty(&file).map_err(|e| err(e.to_string()))?;
-        crate::demos::write_atomic(path, text.as_bytes()).map_err(|e| err(format!("cannot write: {e}")))
+        crate::demos::write_atomic(path, text.as_bytes())
+            .map_err(|e| err(format!("cannot write: {e}")))
     }
 
     pub fn load(path: &Path) -> Result<Self, ModelError> {
@@ -117,10 +118,16 @@ impl Profile {
             message,
         };
         if f.format != FORMAT {
-            return Err(bad("format".into(), format!("`{}`, expected `{FORMAT}`", f.format)));
+            return Err(bad(
+                "format".into(),
+                format!("`{}`, expected `{FORMAT}`", f.format),
+            ));
         }
         if f.version != VERSION {
-            return Err(bad("version".into(), format!("{} is not supported (expected {VERSION})", f.version)));
+            return Err(bad(
+                "version".into(),
+                format!("{} is not supported (expected {VERSION})", f.version),
+            ));
         }
         let pos = |field: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
@@ -132,14 +139,26 @@ impl Profile {
         pos("stiffness", f.stiffness)?;
         pos("alpha_s", f.alpha_s)?;
         if f.basis_functions < 2 {
-            return Err(bad("basis_functions".into(), format!("{} < 2", f.basis_functions)));
+            return Err(bad(
+                "basis_functions".into(),
+                format!("{} < 2", f.basis_functions),
+            ));
         }
         if f.resample_len < 2 {
-            return Err(bad("resample_len".into(), format!("{} < 2", f.resample_len)));
+            return Err(bad(
+                "resample_len".into(),
+                format!("{} < 2", f.resample_len),
+            ));
         }
-        for (name, arr) in [("coupling_scale", &f.coupling_scale), ("omega_scale", &f.omega_scale)] {
+        for (name, arr) in [
+            ("coupling_scale", &f.coupling_scale),
+            ("omega_scale", &f.omega_scale),
+        ] {
             if let Some(i) = arr.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
-                return Err(bad(format!("{name}[{i}]"), format!("{} must be finite and >= 0", arr[i])));
+                return Err(bad(
+                    format!("{name}[{i}]"),
+                    format!("{} must be finite and >= 0", arr[i]),
+                ));
             }
         }
         if f.dmps.is_empty() {
@@ -166,17 +185,27 @@ impl Profile {
             let start = pose("start", d.start)?;
             let goal = pose("goal", d.goal)?;
             if d.weights.len() != 6 {
-                return Err(bad(format!("dmps[{k}].weights"), format!("{} rows, expected 6", d.weights.len())));
+                return Err(bad(
+                    format!("dmps[{k}].weights"),
+                    format!("{} rows, expected 6", d.weights.len()),
+                ));
             }
             for (dof, row) in d.weights.iter().enumerate() {
                 if row.len() != f.basis_functions {
                     return Err(bad(
                         format!("dmps[{k}].weights[{dof}]"),
-                        format!("{} weights, basis_functions is {}", row.len(), f.basis_functions),
+                        format!(
+                            "{} weights, basis_functions is {}",
+                            row.len(),
+                            f.basis_functions
+                        ),
                     ));
                 }
                 if let Some(i) = row.iter().position(|v| !v.is_finite()) {
-                    return Err(bad(format!("dmps[{k}].weights[{dof}][{i}]"), "not finite".into()));
+                    return Err(bad(
+                        format!("dmps[{k}].weights[{dof}][{i}]"),
+                        "not finite".into(),
+                    ));
                 }
             }
             let weights: [Vec<f64>; 6] = d.weights.try_into().expect("checked 6 rows");

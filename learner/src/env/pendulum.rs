@@ -258,7 +258,10 @@ mod tests {
         b.restore(&snap).unwrap();
         let mut ob = [0.0f32; 3];
         for _ in 0..3 {
-            assert_eq!(a.step(&[1.0], &mut o).unwrap(), b.step(&[1.0], &mut ob).unwrap());
+            assert_eq!(
+                a.step(&[1.0], &mut o).unwrap(),
+                b.step(&[1.0], &mut ob).unwrap()
+            );
             assert_eq!(o, ob);
         }
         a.reset(None, &mut o).unwrap();

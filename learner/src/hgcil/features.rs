@@ -41,7 +41,7 @@ pub struct Normalizer {
 impl Normalizer {
     /// Statistics of `rows` (each `width` long, width a multiple of 3).
     pub fn fit(rows: &[f64], width: usize) -> Self {
-        assert!(width % 3 == 0 && !rows.is_empty() && rows.len() % width == 0);
+        assert!(width.is_multiple_of(3) && !rows.is_empty() && rows.len().is_multiple_of(width));
         let n = (rows.len() / width) as f64;
         let mut mean = vec![0.0; width];
         for r in rows.chunks(width) {

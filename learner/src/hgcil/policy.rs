@@ -44,6 +44,10 @@ pub struct TrainOptions {
     pub config: HgcilConfig,
     /// Seeds weight init, dropout, the split and the batch order.
     pub seed: u64,
+    /// Add to every training sample a copy whose current pose is jittered (2 mm, 1 deg standard
+    /// deviation) with the same subgoal, so the policy learns to steer back to the path (our
+    /// addition, not in the paper; applied to HGCIL and BC alike). Not in `HgcilConfig`.
+    pub augment: bool,
 }
 
 /// What a training run did.
@@ -69,6 +73,8 @@ pub struct PolicyMeta {
     pub dropout: f64,
     pub window_goal: u32,
     pub window_subgoal: u32,
+    /// Whether the training data was augmented with jittered copies ([`TrainOptions::augment`]).
+    pub augment: bool,
     /// Reference orientation of the encoding `[qx, qy, qz, qw]`.
     pub reference_orientation: [f64; 4],
     pub input: Normalizer,
@@ -110,7 +116,9 @@ pub struct SkillPolicy {
 
 impl std::fmt::Debug for SkillPolicy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SkillPolicy").field("meta", &self.meta).finish()
+        f.debug_struct("SkillPolicy")
+            .field("meta", &self.meta)
+            .finish()
     }
 }
 
@@ -127,6 +135,8 @@ fn raw_samples(
     w_s: usize,
     w_m: usize,
     q_ref: &UnitQuaternion<f64>,
+    augment: bool,
+    rng: &mut ChaCha8Rng,
 ) -> (Vec<f64>, Vec<f64>) {
     let mut x = Vec::new();
     let mut y = Vec::new();
@@ -137,17 +147,59 @@ fn raw_samples(
                 for (t, l, h) in triplet_indices(n, w_s, w_m) {
                     x.extend(hgcil_input(&traj[t], &traj[h], q_ref));
                     y.extend(features::step(&traj[t], &traj[l]));
+                    if augment {
+                        let p = jitter(&traj[t], rng);
+                        x.extend(hgcil_input(&p, &traj[h], q_ref));
+                        y.extend(features::step(&p, &traj[l]));
+                    }
+                }
+                // Goal hold (our addition, docs/trajectory.md): the relabeling never pairs the
+                // goal with itself, so nothing tells the network to stay there, nor to close the
+                // last millimetres. As many samples as the goal has triplets pointing at it:
+                // (p_T + noise, p_T, p_T), the first without noise; the subgoal is the goal.
+                if n >= 2 {
+                    let goal = traj[n - 1];
+                    for k in 0..w_s.min(n - 1) {
+                        let p = if k == 0 { goal } else { jitter(&goal, rng) };
+                        x.extend(hgcil_input(&p, &goal, q_ref));
+                        y.extend(features::step(&p, &goal));
+                    }
                 }
             }
             PolicyKind::BehaviourCloning => {
                 for t in 0..n {
+                    let target = traj[(t + w_m).min(n - 1)];
                     x.extend(features::encode(&traj[t], q_ref));
-                    y.extend(features::step(&traj[t], &traj[(t + w_m).min(n - 1)]));
+                    y.extend(features::step(&traj[t], &target));
+                    if augment {
+                        let p = jitter(&traj[t], rng);
+                        x.extend(features::encode(&p, q_ref));
+                        y.extend(features::step(&p, &target));
+                    }
                 }
             }
         }
     }
     (x, y)
+}
+
+/// Standard deviations of the goal-hold jitter: m and rad.
+const HOLD_JITTER: (f64, f64) = (0.002, 0.0175);
+
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    use rand::Rng;
+    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.random_range(0.0..1.0);
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+fn jitter(p: &Pose, rng: &mut ChaCha8Rng) -> Pose {
+    let dp = nalgebra::Vector3::from_fn(|_, _| gauss(rng) * HOLD_JITTER.0);
+    let dr = nalgebra::Vector3::from_fn(|_, _| gauss(rng) * HOLD_JITTER.1);
+    Pose::new(
+        p.position + dp,
+        UnitQuaternion::from_scaled_axis(dr) * p.orientation,
+    )
 }
 
 /// HGCIL input: `p` encoded, and the goal relative to it.
@@ -174,7 +226,16 @@ impl SkillPolicy {
             .ok_or_else(|| PolicyError::NoData("no trajectory with two or more poses".into()))?;
         let q_ref = first.last().expect("len >= 2").orientation;
         let (w_s, w_m) = (cfg.window_goal as usize, cfg.window_subgoal as usize);
-        let (x, y) = raw_samples(kind, trajectories, w_s, w_m, &q_ref);
+        let mut data_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5eed);
+        let (x, y) = raw_samples(
+            kind,
+            trajectories,
+            w_s,
+            w_m,
+            &q_ref,
+            opts.augment,
+            &mut data_rng,
+        );
         let width = kind.input_width();
         let n = x.len() / width;
         if n < 2 {
@@ -187,7 +248,9 @@ impl SkillPolicy {
         let n_val = ((n as f64 * cfg.validation_fraction).round() as usize).min(n - 1);
         let (val_idx, train_idx) = order.split_at(n_val);
         let gather = |idx: &[usize], src: &[f64], w: usize| -> Vec<f64> {
-            idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect()
+            idx.iter()
+                .flat_map(|&i| src[i * w..(i + 1) * w].iter().copied())
+                .collect()
         };
         let xtr = gather(train_idx, &x, width);
         let ytr = gather(train_idx, &y, 6);
@@ -205,6 +268,7 @@ impl SkillPolicy {
             dropout: cfg.dropout,
             window_goal: cfg.window_goal,
             window_subgoal: cfg.window_subgoal,
+            augment: opts.augment,
             reference_orientation: q_ref.coords.into(),
             input,
             output,
@@ -247,10 +311,24 @@ impl SkillPolicy {
         cfg: &HgcilConfig,
         seed: u64,
     ) -> Result<f64, PolicyError> {
-        let (w_s, w_m) = (self.meta.window_goal as usize, self.meta.window_subgoal as usize);
-        let (x, y) = raw_samples(self.meta.kind, trajectories, w_s, w_m, &self.q_ref);
+        let (w_s, w_m) = (
+            self.meta.window_goal as usize,
+            self.meta.window_subgoal as usize,
+        );
+        let mut data_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+        let (x, y) = raw_samples(
+            self.meta.kind,
+            trajectories,
+            w_s,
+            w_m,
+            &self.q_ref,
+            self.meta.augment,
+            &mut data_rng,
+        );
         if x.is_empty() {
-            return Err(PolicyError::NoData("fine-tuning trajectories give no samples".into()));
+            return Err(PolicyError::NoData(
+                "fine-tuning trajectories give no samples".into(),
+            ));
         }
         let data = self.normalised(&x, &y);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -285,7 +363,10 @@ impl SkillPolicy {
         let mut xin = [0f32; 12];
         let width = self.meta.kind.input_width();
         match self.meta.kind {
-            PolicyKind::Hgcil => self.meta.input.normalize(&hgcil_input(p, goal, &self.q_ref), &mut xin),
+            PolicyKind::Hgcil => self
+                .meta
+                .input
+                .normalize(&hgcil_input(p, goal, &self.q_ref), &mut xin),
             PolicyKind::BehaviourCloning => self
                 .meta
                 .input
@@ -303,7 +384,10 @@ impl SkillPolicy {
         let mut xin = [0f32; 12];
         let width = self.meta.kind.input_width();
         match self.meta.kind {
-            PolicyKind::Hgcil => self.meta.input.normalize(&hgcil_input(p, goal, &self.q_ref), &mut xin),
+            PolicyKind::Hgcil => self
+                .meta
+                .input
+                .normalize(&hgcil_input(p, goal, &self.q_ref), &mut xin),
             PolicyKind::BehaviourCloning => self
                 .meta
                 .input
@@ -326,13 +410,18 @@ impl SkillPolicy {
             message,
         };
         let weights = weights_path(path);
-        let dir = weights.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let dir = weights
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         let tmp = dir.join(format!(".skill-{}.tmp.safetensors", std::process::id()));
         self.vs
             .save(&tmp)
             .map_err(|e| file_err(&weights, format!("cannot write weights: {e}")))?;
-        std::fs::rename(&tmp, &weights).map_err(|e| file_err(&weights, format!("cannot rename: {e}")))?;
-        let text = serde_json::to_string_pretty(&self.meta).map_err(|e| file_err(path, e.to_string()))?;
+        std::fs::rename(&tmp, &weights)
+            .map_err(|e| file_err(&weights, format!("cannot rename: {e}")))?;
+        let text =
+            serde_json::to_string_pretty(&self.meta).map_err(|e| file_err(path, e.to_string()))?;
         crate::demos::write_atomic(path, text.as_bytes())
             .map_err(|e| file_err(path, format!("cannot write: {e}")))
     }
@@ -353,16 +442,28 @@ impl SkillPolicy {
             message,
         };
         if meta.format != FORMAT {
-            return Err(field("format", format!("`{}`, expected `{FORMAT}`", meta.format)));
+            return Err(field(
+                "format",
+                format!("`{}`, expected `{FORMAT}`", meta.format),
+            ));
         }
         if meta.version != VERSION {
-            return Err(field("version", format!("{} is not supported (expected {VERSION})", meta.version)));
+            return Err(field(
+                "version",
+                format!("{} is not supported (expected {VERSION})", meta.version),
+            ));
         }
         if meta.hidden.is_empty() || meta.hidden.iter().any(|&h| h == 0 || h > 65_536) {
-            return Err(field("hidden", format!("{:?} is not a list of layer widths", meta.hidden)));
+            return Err(field(
+                "hidden",
+                format!("{:?} is not a list of layer widths", meta.hidden),
+            ));
         }
         if !(meta.dropout.is_finite() && (0.0..1.0).contains(&meta.dropout)) {
-            return Err(field("dropout", format!("{} is out of range [0, 1)", meta.dropout)));
+            return Err(field(
+                "dropout",
+                format!("{} is out of range [0, 1)", meta.dropout),
+            ));
         }
         if meta.window_goal == 0 || meta.window_subgoal == 0 {
             return Err(field("window_goal", "windows must be at least 1".into()));
@@ -370,14 +471,20 @@ impl SkillPolicy {
         let q = meta.reference_orientation;
         let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
         if !norm.is_finite() || (norm - 1.0).abs() > 1e-6 {
-            return Err(field("reference_orientation", format!("norm {norm} is not 1")));
+            return Err(field(
+                "reference_orientation",
+                format!("norm {norm} is not 1"),
+            ));
         }
         meta.input
             .check(meta.kind.input_width())
             .map_err(|m| field("input", m))?;
         meta.output.check(6).map_err(|m| field("output", m))?;
         if meta.max_step.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Err(field("max_step", format!("{:?} must be finite and >= 0", meta.max_step)));
+            return Err(field(
+                "max_step",
+                format!("{:?} must be finite and >= 0", meta.max_step),
+            ));
         }
         let mut policy = Self::build(meta)?;
         let weights = weights_path(path);
@@ -409,7 +516,8 @@ impl SkillPolicy {
         sizes.push(6);
         let mlp = Mlp::new(&vs.root(), &sizes, meta.dropout);
         let q = meta.reference_orientation;
-        let q_ref = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
+        let q_ref =
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
         let mut p = Self {
             vs,
             mlp,
@@ -427,8 +535,12 @@ impl SkillPolicy {
         let mut xn = vec![0f32; x.len()];
         let mut yn = vec![0f32; y.len()];
         for i in 0..n {
-            self.meta.input.normalize(&x[i * w..(i + 1) * w], &mut xn[i * w..(i + 1) * w]);
-            self.meta.output.normalize(&y[i * 6..(i + 1) * 6], &mut yn[i * 6..(i + 1) * 6]);
+            self.meta
+                .input
+                .normalize(&x[i * w..(i + 1) * w], &mut xn[i * w..(i + 1) * w]);
+            self.meta
+                .output
+                .normalize(&y[i * 6..(i + 1) * 6], &mut yn[i * 6..(i + 1) * 6]);
         }
         Data { x: xn, y: yn, n }
     }
@@ -513,8 +625,12 @@ impl Data {
     fn tensors(&self) -> (Tensor, Tensor) {
         let w = (self.x.len() / self.n) as i64;
         (
-            Tensor::from_slice(&self.x).reshape([self.n as i64, w]).to_kind(Kind::Float),
-            Tensor::from_slice(&self.y).reshape([self.n as i64, 6]).to_kind(Kind::Float),
+            Tensor::from_slice(&self.x)
+                .reshape([self.n as i64, w])
+                .to_kind(Kind::Float),
+            Tensor::from_slice(&self.y)
+                .reshape([self.n as i64, 6])
+                .to_kind(Kind::Float),
         )
     }
 }

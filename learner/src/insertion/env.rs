@@ -201,14 +201,23 @@ impl Environment for LocalInsertionEnv {
         check_shapes(self, None, obs)?;
         if let Some(seed) = seed {
             // A fresh simulator reseeds every random stream (start poses, sensor noise).
-            let sim = sim::Sim::new(&self.task, seed).map_err(|e| EnvError::Backend(e.to_string()))?;
+            let sim =
+                sim::Sim::new(&self.task, seed).map_err(|e| EnvError::Backend(e.to_string()))?;
             self.robot = SimRobot::from_sim(sim);
         }
         let start = self.robot.sim_mut().sample_start_pose();
         let backend = |e: controller_rt::RobotError| EnvError::Backend(e.to_string());
-        match self.controller.reset(&start, &mut self.robot).map_err(backend)? {
+        match self
+            .controller
+            .reset(&start, &mut self.robot)
+            .map_err(backend)?
+        {
             ReplyCode::Ok => {}
-            other => return Err(EnvError::Backend(format!("controller reset answered {other}"))),
+            other => {
+                return Err(EnvError::Backend(format!(
+                    "controller reset answered {other}"
+                )));
+            }
         }
         self.episode += 1;
         match self.controller.start_episode(self.episode, true) {
@@ -247,7 +256,11 @@ impl Environment for LocalInsertionEnv {
                 .map_err(|e| EnvError::Backend(format!("subgoal policy: {e:#}")))?;
             self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
         }
-        let mut a = Action::hold(self.episode, u64::from(self.step) + 1, self.subgoal.to_array());
+        let mut a = Action::hold(
+            self.episode,
+            u64::from(self.step) + 1,
+            self.subgoal.to_array(),
+        );
         a.reference_wrench = self.task.reference_wrench;
         for (dst, src) in a.controller.iter_mut().zip(action) {
             *dst = f64::from(src.clamp(-1.0, 1.0));
@@ -276,8 +289,14 @@ impl Environment for LocalInsertionEnv {
         } else {
             Outcome::Running
         };
-        let force_error: [f64; 6] = std::array::from_fn(|i| self.task.reference_wrench[i] - o.wrench[i]);
-        let terms = reward(&self.reward_cfg, &pose.error_to(&self.goal), &force_error, outcome);
+        let force_error: [f64; 6] =
+            std::array::from_fn(|i| self.task.reference_wrench[i] - o.wrench[i]);
+        let terms = reward(
+            &self.reward_cfg,
+            &pose.error_to(&self.goal),
+            &force_error,
+            outcome,
+        );
         self.total_reward += terms.total();
         self.last_terms = Some(terms);
 

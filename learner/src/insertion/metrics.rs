@@ -75,7 +75,11 @@ mod tests {
     fn converges_at_the_first_window_with_18_of_20() {
         let mut p = vec![false; 10];
         p.extend(vec![true; 17]);
-        assert_eq!(steps_to_converge(&run(&p)), None, "17 successes are not enough");
+        assert_eq!(
+            steps_to_converge(&run(&p)),
+            None,
+            "17 successes are not enough"
+        );
         p.push(true);
         // Window ending at episode 28 holds 18 successes -> converged at its end step.
         assert_eq!(steps_to_converge(&run(&p)), Some(2800));

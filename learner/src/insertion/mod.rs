@@ -6,4 +6,5 @@ pub mod env;
 pub mod metrics;
 pub mod modular;
 pub mod reward;
+pub mod run;
 pub mod subgoal;

@@ -89,7 +89,11 @@ mod tests {
         assert!(!m.is_frozen(), "failures before any success do not freeze");
         m.end_episode(true, &a);
         assert!(m.is_frozen());
-        assert_eq!(m.episode_params(&b), a, "frozen parameters override the agent's");
+        assert_eq!(
+            m.episode_params(&b),
+            a,
+            "frozen parameters override the agent's"
+        );
         m.end_episode(false, &a);
         m.end_episode(false, &a);
         assert!(m.is_frozen());

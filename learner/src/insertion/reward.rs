@@ -10,6 +10,11 @@
 //! maximum), `0.5 n + sqrt(alpha + n)` for an n-vector, to 0, and clamp to [0, 1]: each shaping
 //! term lies in [0, w] and is largest at zero error. Errors beyond the maxima all score 0, so the
 //! shaping cannot outweigh the success bonus.
+//!
+//! One addition to eq. 7: a constant `step_penalty` is subtracted every step (default
+//! w1 + w2, so the per-step reward lies in [-(w1 + w2), 0] plus gamma). With non-negative
+//! shaping alone, hovering near the goal for a whole 300-step episode earns more than
+//! finishing; the penalty plays the role of the -1 per step in Beltran-Hernandez's reward.
 
 use shared::config::RewardConfig;
 
@@ -41,11 +46,13 @@ pub struct RewardTerms {
     pub pose: f64,
     pub force: f64,
     pub bonus: f64,
+    /// Minus the per-step penalty.
+    pub step: f64,
 }
 
 impl RewardTerms {
     pub fn total(&self) -> f64 {
-        self.pose + self.force + self.bonus
+        self.pose + self.force + self.bonus + self.step
     }
 }
 
@@ -57,9 +64,8 @@ pub fn reward(
     force_error: &[f64; 6],
     outcome: Outcome,
 ) -> RewardTerms {
-    let normalise = |e: &[f64; 6], max: &[f64; 6]| -> [f64; 6] {
-        std::array::from_fn(|i| e[i] / max[i])
-    };
+    let normalise =
+        |e: &[f64; 6], max: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|i| e[i] / max[i]) };
     let pose = map_unit(
         l12_norm(&normalise(pose_error, &config.pose_max), config.l12_alpha),
         6,
@@ -79,6 +85,7 @@ pub fn reward(
         pose: config.pose_weight * pose,
         force: config.force_weight * force,
         bonus,
+        step: -config.step_penalty,
     }
 }
 
@@ -105,6 +112,13 @@ mod tests {
     }
 
     #[test]
+    fn unfinished_steps_never_pay() {
+        let c = RewardConfig::default();
+        let best = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running).total();
+        assert!(best <= 1e-12, "a perfect unfinished step earns {best}");
+    }
+
+    #[test]
     fn shaping_decreases_with_error() {
         let c = RewardConfig::default();
         let mut last = f64::INFINITY;
@@ -119,9 +133,15 @@ mod tests {
     #[test]
     fn bonus_terms() {
         let c = RewardConfig::default();
-        assert_eq!(reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success).bonus, 100.0);
-        assert_eq!(reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Collision).bonus, -50.0);
+        assert_eq!(
+            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success).bonus,
+            100.0
+        );
+        assert_eq!(
+            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Collision).bonus,
+            -50.0
+        );
         let r = reward(&c, &[0.01; 6], &[1.0; 6], Outcome::Success);
-        assert!((r.total() - (r.pose + r.force + 100.0)).abs() < 1e-12);
+        assert!((r.total() - (r.pose + r.force + 100.0 - c.step_penalty)).abs() < 1e-12);
     }
 }

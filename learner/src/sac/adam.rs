@@ -61,7 +61,7 @@ impl Adam {
                 let _ = v.lerp_(&g.square(), 1.0 - self.beta2);
                 let mut denom = v.sqrt();
                 let _ = denom.g_div_scalar_(bc2_sqrt).g_add_scalar_(self.eps);
-                let _ = p.g_sub_(&(m.as_ref() / denom).g_mul_scalar_(step_size));
+                let _ = p.g_sub_(&(&*m / denom).g_mul_scalar_(step_size));
             }
         });
     }
@@ -92,7 +92,10 @@ impl Adam {
         steps: u64,
     ) -> Result<(), String> {
         for (i, (m, v)) in self.m.iter_mut().zip(&mut self.v).enumerate() {
-            for (name, dst) in [(format!("{prefix}.m.{i}"), &mut *m), (format!("{prefix}.v.{i}"), &mut *v)] {
+            for (name, dst) in [
+                (format!("{prefix}.m.{i}"), &mut *m),
+                (format!("{prefix}.v.{i}"), &mut *v),
+            ] {
                 let src = get(&name).ok_or_else(|| format!("tensor {name} is missing"))?;
                 if src.size() != dst.size() {
                     return Err(format!(

@@ -140,8 +140,10 @@ impl ReplayBuffer {
         for _ in 0..batch {
             let i = rng.index(self.len);
             s.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
-            s.next_obs.extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
-            s.actions.extend_from_slice(&self.actions[i * a..(i + 1) * a]);
+            s.next_obs
+                .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+            s.actions
+                .extend_from_slice(&self.actions[i * a..(i + 1) * a]);
             s.rewards.push(self.rewards[i]);
             s.terminated.push(self.terminated[i]);
         }
@@ -171,7 +173,13 @@ mod tests {
     fn push_n(b: &mut ReplayBuffer, from: usize, to: usize) {
         for k in from..to {
             let x = k as f32;
-            b.push(&[x, -x], &[x / 10.0], x * 2.0, &[x + 1.0, -x - 1.0], k % 3 == 0);
+            b.push(
+                &[x, -x],
+                &[x / 10.0],
+                x * 2.0,
+                &[x + 1.0, -x - 1.0],
+                k % 3 == 0,
+            );
         }
     }
 
@@ -219,7 +227,14 @@ mod tests {
             assert_eq!(next[2 * r], k + 1.0);
             assert_eq!(act[r], k / 10.0);
             assert_eq!(rew[r], 2.0 * k);
-            assert_eq!(term[r], if (k as usize) % 3 == 0 { 1.0 } else { 0.0 });
+            assert_eq!(
+                term[r],
+                if (k as usize).is_multiple_of(3) {
+                    1.0
+                } else {
+                    0.0
+                }
+            );
             seen.insert(k as usize);
         }
         // Uniform draws of 256 from 50 hit nearly all of them.

@@ -392,7 +392,10 @@ pub fn load<E: Environment>(dir: &Path, tr: &mut Trainer<E>) -> Result<(), Check
         )));
     }
     let (len, pos) = (meta.buffer.len, meta.buffer.pos);
-    if len > meta.buffer.capacity || pos >= meta.buffer.capacity || (len < meta.buffer.capacity && pos != len) {
+    if len > meta.buffer.capacity
+        || pos >= meta.buffer.capacity
+        || (len < meta.buffer.capacity && pos != len)
+    {
         return Err(corrupt(format!(
             "{META}: buffer len {len} / pos {pos} inconsistent with capacity {}",
             meta.buffer.capacity
@@ -476,15 +479,12 @@ pub fn load<E: Environment>(dir: &Path, tr: &mut Trainer<E>) -> Result<(), Check
     tr.seed = meta.seed;
     tr.obs.copy_from_slice(&meta.obs);
     tr.needs_reset = meta.needs_reset;
+    // An environment that cannot resume mid-episode starts a new one.
     match &meta.env_state {
-        Some(s) if !meta.needs_reset => {
-            if tr.env.restore(s).is_err() {
-                // The environment cannot resume mid-episode: start a new one.
-                tr.needs_reset = true;
-            }
-        }
-        _ if !meta.needs_reset => tr.needs_reset = true,
-        _ => {}
+        Some(s) if !meta.needs_reset && tr.env.restore(s).is_err() => tr.needs_reset = true,
+        Some(_) => {}
+        None if !meta.needs_reset => tr.needs_reset = true,
+        None => {}
     }
     Ok(())
 }

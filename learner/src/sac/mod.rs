@@ -84,6 +84,8 @@ pub struct Sac {
     /// Gradient updates done.
     pub updates: u64,
     noise_buf: Vec<f32>,
+    act_buf: Vec<f32>,
+    act_noise: Vec<f32>,
 }
 
 impl Sac {
@@ -124,6 +126,8 @@ impl Sac {
             noise_rng: Stream::new(seed, streams::NOISE),
             updates: 0,
             noise_buf: Vec::new(),
+            act_buf: Vec::new(),
+            act_noise: Vec::new(),
         }
     }
 
@@ -144,23 +148,25 @@ impl Sac {
             .view([1, self.obs_dim])
             .to_device(self.device);
         let (mu, log_std) = tch::no_grad(|| self.actor.forward(&x));
-        let mut buf = [0.0f32; 2];
-        let mut mu_v = vec![0.0f32; a];
-        mu.to_device(Device::Cpu).copy_data(&mut mu_v, a);
+        // [mu, log_std] side by side, one copy out of libtorch.
+        let both = Tensor::cat(&[mu, log_std], 1).to_device(Device::Cpu);
+        self.act_buf.resize(2 * a, 0.0);
+        both.copy_data(&mut self.act_buf, 2 * a);
+        let (mu, log_std) = self.act_buf.split_at(a);
         if deterministic {
-            for (o, m) in out.iter_mut().zip(&mu_v) {
+            for (o, m) in out.iter_mut().zip(mu) {
                 *o = m.tanh();
             }
             return;
         }
-        let mut ls_v = vec![0.0f32; a];
-        log_std.to_device(Device::Cpu).copy_data(&mut ls_v, a);
-        for i in 0..a {
-            // One normal per dimension, drawn in pairs like the batch noise.
-            if i % 2 == 0 {
-                self.noise_rng.fill_normal(&mut buf);
-            }
-            out[i] = (mu_v[i] + ls_v[i].exp() * buf[i % 2]).tanh();
+        self.act_noise.resize(a, 0.0);
+        self.noise_rng.fill_normal(&mut self.act_noise);
+        for ((o, (m, ls)), e) in out
+            .iter_mut()
+            .zip(mu.iter().zip(log_std))
+            .zip(&self.act_noise)
+        {
+            *o = (m + ls.exp() * e).tanh();
         }
     }
 
@@ -306,7 +312,12 @@ mod tests {
             let x = i as f32 / 64.0;
             buf.push(&[x, -x, 0.5], &[x - 0.5], -x, &[x, x, 0.1], i % 10 == 0);
         }
-        let target_before: Vec<Tensor> = sac.critic_target.params().iter().map(|t| t.copy()).collect();
+        let target_before: Vec<Tensor> = sac
+            .critic_target
+            .params()
+            .iter()
+            .map(|t| t.copy())
+            .collect();
         let critic_before: Vec<Tensor> = sac.critic.params().iter().map(|t| t.copy()).collect();
         let batch = buf.sample(16, &mut rng, Device::Cpu);
         let stats = sac.update(&batch);
@@ -330,6 +341,11 @@ mod tests {
             .map(|(a, b)| (a - b).abs().max().double_value(&[]))
             .fold(0.0, f64::max);
         assert!(moved > 0.0);
-        assert!(sac.critic_target.params().iter().all(|p| !p.requires_grad()));
+        assert!(
+            sac.critic_target
+                .params()
+                .iter()
+                .all(|p| !p.requires_grad())
+        );
     }
 }

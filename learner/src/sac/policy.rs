@@ -41,7 +41,9 @@ pub(crate) fn linear_vars(
         } else {
             path.zeros_no_train(leaf, &dims)
         };
-        let src = Tensor::from_slice(&data).view(dims.as_slice()).to_device(vs.device());
+        let src = Tensor::from_slice(&data)
+            .view(dims.as_slice())
+            .to_device(vs.device());
         tch::no_grad(|| v.copy_(&src));
         v
     };
@@ -79,7 +81,15 @@ impl Actor {
         let mut layers = Vec::with_capacity(hidden.len());
         let mut fan_in = obs_dim;
         for (i, &h) in hidden.iter().enumerate() {
-            layers.push(linear_vars(&vs, &format!("l{i}"), &[], fan_in, h, rng, true));
+            layers.push(linear_vars(
+                &vs,
+                &format!("l{i}"),
+                &[],
+                fan_in,
+                h,
+                rng,
+                true,
+            ));
             fan_in = h;
         }
         // mu and log_std heads are separate nn.Linear in SB3; each row gets the same init.
@@ -180,16 +190,9 @@ mod tests {
         let grid: Vec<f64> = (0..n)
             .map(|i| -1.0 + (i as f64 + 0.5) * 2.0 / n as f64)
             .collect();
-        let noise: Vec<f64> = grid
-            .iter()
-            .map(|a| (a.atanh() - mu) / ls.exp())
-            .collect();
+        let noise: Vec<f64> = grid.iter().map(|a| (a.atanh() - mu) / ls.exp()).collect();
         let col = |v: Vec<f64>| Tensor::from_slice(&v).view([-1, 1]);
-        let (_, lp) = squashed_gaussian(
-            &col(vec![mu; n]),
-            &col(vec![ls; n]),
-            &col(noise),
-        );
+        let (_, lp) = squashed_gaussian(&col(vec![mu; n]), &col(vec![ls; n]), &col(noise));
         let dens: Vec<f64> = Vec::<f64>::try_from(lp.exp().view([-1])).unwrap();
         let integral: f64 = dens.iter().sum::<f64>() * 2.0 / n as f64;
         assert!((integral - 1.0).abs() < 1e-3, "integral {integral}");

@@ -78,7 +78,8 @@ impl<E: Environment> Trainer<E> {
     pub fn step(&mut self) -> Result<StepOutcome, EnvError> {
         if self.needs_reset {
             // Only the very first reset is seeded; later ones continue the env's own stream.
-            let seed = (self.counters.steps == 0 && self.counters.episodes == 0).then_some(self.seed);
+            let seed =
+                (self.counters.steps == 0 && self.counters.episodes == 0).then_some(self.seed);
             self.env.reset(seed, &mut self.obs)?;
             self.needs_reset = false;
             self.counters.episode_steps = 0;
@@ -187,11 +188,31 @@ pub fn evaluate<E: Environment>(
     Ok(returns)
 }
 
+/// Keeps freed tensor memory in the process instead of returning it to the kernel after
+/// every op. libtorch allocates each intermediate of an update anew; glibc serves blocks of
+/// a few hundred KiB (a 256 x 256 activation) by mmap and returns them on free, so every
+/// update page-faults its activations again (measured here: about 2 ms of system time per
+/// SAC step at 256 x 256). With a 32 MiB mmap threshold and a large trim threshold they are
+/// reused from the heap. Call once at program start, before training.
+pub fn tune_allocator() {
+    // SAFETY: mallopt only changes allocator parameters; glibc-specific, a no-op elsewhere.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
 static STOP: AtomicBool = AtomicBool::new(false);
 
-extern "C" fn on_signal(_: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
+extern "C" fn on_signal(sig: libc::c_int) {
+    // Only async-signal-safe work: an atomic store, and restoring the default action so a
+    // second Ctrl-C stops a run that is stuck.
     STOP.store(true, Ordering::SeqCst);
+    // SAFETY: signal(2) is async-signal-safe.
+    unsafe {
+        libc::signal(sig, libc::SIG_DFL);
+    }
 }
 
 /// Makes SIGINT and SIGTERM set the flag [`stop_requested`] reads, instead of killing the

@@ -139,6 +139,11 @@ pub struct RewardConfig {
     pub success_reward: f64,
     /// gamma on excessive force.
     pub collision_reward: f64,
+    /// Subtracted every step. Eq. 7's shaping terms are non-negative, so without a cost per step
+    /// an agent that hovers near the goal for the whole episode out-earns one that finishes
+    /// (300 steps x 1.35 > +100): the default, w1 + w2, makes every unfinished step cost, as
+    /// the -1 per step of Beltran-Hernandez's reward does.
+    pub step_penalty: f64,
 }
 
 /// Algorithm 1.
@@ -232,6 +237,7 @@ impl Default for RewardConfig {
             l12_alpha: 1e-5,
             success_reward: 100.0,
             collision_reward: -50.0,
+            step_penalty: 1.35,
         }
     }
 }
@@ -340,6 +346,7 @@ impl Validate for RewardConfig {
         v.positive("l12_alpha", self.l12_alpha);
         v.range("success_reward", self.success_reward, 0.0, 1e6);
         v.range("collision_reward", self.collision_reward, -1e6, 0.0);
+        v.range("step_penalty", self.step_penalty, 0.0, 1e6);
     }
 }
 

@@ -439,7 +439,7 @@ impl Default for AffineTransform {
 impl Default for ContactParams {
     fn default() -> Self {
         Self {
-            substeps: 8,
+            substeps: 4,
             natural_frequency_hz: 300.0,
             damping_ratio: 5.0,
             allowed_penetration: 0.00005,
@@ -465,9 +465,9 @@ impl Default for ServoParams {
 impl Default for WristParams {
     fn default() -> Self {
         Self {
-            linear_stiffness: 20_000.0,
-            angular_stiffness: 30.0,
-            linear_damping: 60.0,
+            linear_stiffness: 50_000.0,
+            angular_stiffness: 50.0,
+            linear_damping: 100.0,
             angular_damping: 0.05,
         }
     }
@@ -544,6 +544,8 @@ impl TaskConfig {
             );
             return;
         }
+        // Clearances are checked after the affine map (axis scales; shear keeps them).
+        let [sx, sy, sz] = self.affine.scale;
         let clearance = |v: &mut Validator, field: &str, what: &str, c: f64| {
             if c <= 0.0 {
                 v.fail(
@@ -568,13 +570,13 @@ impl TaskConfig {
             v,
             "groove.slot_thickness",
             "stem side (y)",
-            (groove.slot_thickness - part.stem_thickness) / 2.0,
+            sy * (groove.slot_thickness - part.stem_thickness) / 2.0,
         );
         clearance(
             v,
             "groove.stem_clearance",
             "stem to lip face (x)",
-            groove.stem_clearance,
+            sx * groove.stem_clearance,
         );
         for (i, (foot, pocket)) in part.feet.iter().zip(&groove.pockets).enumerate() {
             let f = |name: &str| format!("groove.pockets[{i}].{name}");
@@ -582,19 +584,19 @@ impl TaskConfig {
                 v,
                 &f("depth"),
                 &format!("foot {i} toe (x)"),
-                pocket.depth - foot.length + groove.stem_clearance,
+                sx * (pocket.depth - foot.length + groove.stem_clearance),
             );
             clearance(
                 v,
                 &f("height"),
                 &format!("foot {i} height (z)"),
-                pocket.height - foot.height,
+                sz * (pocket.height - foot.height),
             );
             clearance(
                 v,
                 &f("width"),
                 &format!("foot {i} side (y)"),
-                (pocket.width - foot.width) / 2.0,
+                sy * (pocket.width - foot.width) / 2.0,
             );
             v.check(pocket.bottom <= foot.bottom + 1e-12, &f("bottom"), || {
                 format!(

@@ -13,7 +13,10 @@ use sim::{Sim, load_task, task_names};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "sim", about = "Insertion task simulator: checks, demonstrations, renders")]
+#[command(
+    name = "sim",
+    about = "Insertion task simulator: checks, demonstrations, renders"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -134,11 +137,9 @@ fn main() -> anyhow::Result<()> {
                         .flatten()
                         .map(|e| e.path())
                         .filter(|p| {
-                            p.file_name()
-                                .and_then(|n| n.to_str())
-                                .is_some_and(|n| {
-                                    n.starts_with(&format!("{}-", task.name)) && n.ends_with(".csv")
-                                })
+                            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                                n.starts_with(&format!("{}-", task.name)) && n.ends_with(".csv")
+                            })
                         })
                         .collect();
                     files.sort();

@@ -1,0 +1,293 @@
+//! `learner train`: learn a new insertion task on the embedded simulator (controller law,
+//! supervisor and rapier simulation in-process, in lockstep).
+
+use crate::insertion::env::LocalInsertionEnv;
+use crate::insertion::metrics;
+use crate::insertion::modular::ModularLearning;
+use crate::insertion::run::{RunDir, write_atomic};
+use crate::insertion::subgoal::{GoalAsSubgoal, SubgoalPolicy};
+use crate::sac::Trainer;
+use crate::sac::train::{install_signal_handlers, stop_requested};
+use anyhow::{Context, bail};
+use clap::Args;
+use shared::config::{ControllerConfig, LearnerConfig, Method};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Task to learn (`configs/tasks/<task>.toml`); default from the config (`l-a2`).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Trajectory-learning method: admp, demo, none, coupling-only, omega-only, vanilla.
+    #[arg(long, value_parser = parse_method)]
+    pub method: Option<Method>,
+    /// Environment steps (20 Hz RL steps) to train for, in total (a resumed run continues to it).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run directory; default `runs/<task>-<method>-s<seed>`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Learner config; default `configs/learner.toml` if it exists, else the built-in defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Controller config (gain ranges, safety limits); default `configs/controller.toml` if it
+    /// exists, else the built-in defaults.
+    #[arg(long)]
+    pub controller_config: Option<PathBuf>,
+    /// Continue from the newest checkpoint in the run directory.
+    #[arg(long)]
+    pub resume: bool,
+    /// libtorch threads (default: the available cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
+    /// No progress bar (one line per 20 episodes instead), for logs.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn parse_method(s: &str) -> Result<Method, String> {
+    let all = [
+        "admp",
+        "demo",
+        "none",
+        "coupling-only",
+        "omega-only",
+        "vanilla",
+    ];
+    let quoted = format!("method = \"{s}\"");
+    #[derive(serde::Deserialize)]
+    struct M {
+        method: Method,
+    }
+    toml::from_str::<M>(&quoted)
+        .map(|m| m.method)
+        .map_err(|_| format!("unknown method `{s}`; one of {}", all.join(", ")))
+}
+
+fn method_name(m: Method) -> &'static str {
+    match m {
+        Method::Admp => "admp",
+        Method::Demo => "demo",
+        Method::None => "none",
+        Method::CouplingOnly => "coupling-only",
+        Method::OmegaOnly => "omega-only",
+        Method::Vanilla => "vanilla",
+    }
+}
+
+fn load_or_default<T>(explicit: Option<&Path>, default_path: &str) -> anyhow::Result<T>
+where
+    T: serde::de::DeserializeOwned + shared::config::Validate + Default,
+{
+    match explicit {
+        Some(p) => Ok(shared::config::load(p)?),
+        None if Path::new(default_path).exists() => Ok(shared::config::load(default_path)?),
+        None => Ok(T::default()),
+    }
+}
+
+fn subgoal_policy(method: Method) -> anyhow::Result<Box<dyn SubgoalPolicy + Send>> {
+    match method {
+        Method::None => Ok(Box::new(GoalAsSubgoal)),
+        other => bail!(
+            "method `{}` needs the trajectory-learning agent (ADMP + HGCIL), which `learner \
+             train` does not drive yet; use --method none, or `learner traj` / `learner skill` \
+             for the trajectory tools",
+            method_name(other)
+        ),
+    }
+}
+
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let mut cfg: LearnerConfig = load_or_default(args.config.as_deref(), "configs/learner.toml")?;
+    let controller_cfg: ControllerConfig =
+        load_or_default(args.controller_config.as_deref(), "configs/controller.toml")?;
+    if let Some(t) = &args.task {
+        cfg.task = t.clone();
+    }
+    if let Some(m) = args.method {
+        cfg.method = m;
+    }
+    if let Some(s) = args.steps {
+        cfg.total_steps = s;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32));
+    tch::set_num_threads(threads.max(1));
+
+    let task = sim::load_task(&cfg.task)?;
+    let subgoals = subgoal_policy(cfg.method)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/{}-{}-s{}",
+            task.name,
+            method_name(cfg.method),
+            cfg.seed
+        ))
+    });
+    let env = LocalInsertionEnv::new(
+        task.clone(),
+        &controller_cfg,
+        cfg.reward.clone(),
+        ModularLearning::new(&cfg.modular),
+        subgoals,
+        cfg.seed,
+    )?;
+    let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
+    let ckpt_root = out.join("checkpoints");
+    let mut resumed_from = None;
+    if args.resume {
+        resumed_from = trainer.resume_latest(&ckpt_root)?;
+        if resumed_from.is_none() {
+            eprintln!(
+                "no checkpoint under {}: starting fresh",
+                ckpt_root.display()
+            );
+        }
+    } else if ckpt_root.exists() {
+        bail!(
+            "{} already holds a run; pass --resume to continue it or --out for a new directory",
+            out.display()
+        );
+    }
+    let mut run = RunDir::open(&out, Some(trainer.counters.episodes))?;
+    write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+    write_atomic(
+        &out.join("controller.toml"),
+        toml::to_string(&controller_cfg)?.as_bytes(),
+    )?;
+    install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
+    if let Some(dir) = &resumed_from {
+        eprintln!(
+            "resumed from {} at step {} (episode {})",
+            dir.display(),
+            trainer.counters.steps,
+            trainer.counters.episodes
+        );
+    }
+    eprintln!(
+        "learning {} with method {} (seed {}), {} steps, {:?}, {} threads -> {}",
+        task.name,
+        method_name(cfg.method),
+        cfg.seed,
+        cfg.total_steps,
+        trainer.agent.device,
+        tch::get_num_threads(),
+        out.display()
+    );
+
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(cfg.total_steps)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps ({per_sec}, ETA {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_position(trainer.counters.steps);
+    let first_step = trainer.counters.steps;
+    let train_started = Instant::now();
+    let mut interrupted = false;
+    while trainer.counters.steps < cfg.total_steps {
+        let outcome = trainer.step()?;
+        if outcome.episode_return.is_some()
+            && let Some(summary) = trainer.env.last_episode().copied()
+        {
+            let frozen = trainer.env.modular().is_frozen();
+            let row = run.log_episode(
+                trainer.counters.episodes,
+                trainer.counters.steps,
+                &summary,
+                frozen,
+                started.elapsed().as_secs_f64(),
+            )?;
+            let msg = format!(
+                "ep {} success {:.0}% collisions {:.0}% last {} {:.1}",
+                row.episode,
+                100.0 * row.success_rate_20,
+                row.collision_pct,
+                row.outcome,
+                row.episode_return
+            );
+            if args.quiet && row.episode.is_multiple_of(20) {
+                eprintln!("step {} {msg}", trainer.counters.steps);
+            }
+            bar.set_message(msg);
+        }
+        if trainer.counters.steps.is_multiple_of(25) {
+            bar.set_position(trainer.counters.steps);
+        }
+        if cfg.checkpoint_every > 0 && trainer.counters.steps.is_multiple_of(cfg.checkpoint_every) {
+            trainer.save_checkpoint(&ckpt_root, 2)?;
+        }
+        if stop_requested() {
+            interrupted = true;
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    let dir = trainer.save_checkpoint(&ckpt_root, 2)?;
+    let curve = run.plot_learning_curve(&format!(
+        "{} / {} / seed {}",
+        task.name,
+        method_name(cfg.method),
+        cfg.seed
+    ))?;
+    let train_s = train_started.elapsed().as_secs_f64();
+    let trained = trainer.counters.steps - first_step;
+    let converged = metrics::steps_to_converge(run.records());
+    let collision = metrics::collision_percentage(run.records());
+    let success = metrics::recent_success_rate(run.records(), metrics::CONVERGENCE_WINDOW);
+    let summary = serde_json::json!({
+        "task": task.name,
+        "method": method_name(cfg.method),
+        "seed": cfg.seed,
+        "steps": trainer.counters.steps,
+        "episodes": trainer.counters.episodes,
+        "steps_to_converge": converged,
+        "collision_percentage": collision,
+        "final_success_rate_20": success,
+        "interrupted": interrupted,
+        "train_seconds": train_s,
+        "steps_per_second": trained as f64 / train_s.max(1e-9),
+        "checkpoint": dir.display().to_string(),
+    });
+    write_atomic(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    println!(
+        "{} steps, {} episodes, success rate (last 20) {:.0}%, collisions {:.1}%, steps to converge {}",
+        trainer.counters.steps,
+        trainer.counters.episodes,
+        100.0 * success,
+        collision,
+        converged.map_or("not reached".to_owned(), |s| s.to_string())
+    );
+    println!(
+        "{trained} steps in {train_s:.1} s ({:.0} steps/s = {:.0}x real time); run {}; curve {}",
+        trained as f64 / train_s.max(1e-9),
+        trained as f64 * shared::ACTION_PERIOD_S / train_s.max(1e-9),
+        out.display(),
+        curve.display()
+    );
+    if interrupted {
+        bail!(
+            "interrupted at step {}; checkpoint {} (continue with --resume)",
+            trainer.counters.steps,
+            dir.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,249 @@
+//! A training run's directory, the same whether the CLI or the service started it:
+//!
+//! ```text
+//! runs/<name>/
+//!   config.toml          the resolved learner config (every default written out)
+//!   controller.toml      the resolved controller config
+//!   episodes.csv         one row per finished training episode
+//!   checkpoints/step-N/  atomic SAC checkpoints (the newest two are kept)
+//!   learning_curve.png   return and success rate per episode
+//!   summary.json         written at the end: steps, episodes, steps to converge, P_col, wall time
+//! ```
+
+use super::env::{EpisodeEnd, EpisodeSummary};
+use super::metrics::{self, EpisodeRecord};
+use anyhow::Context;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename, so a
+/// reader (or a crash) never sees half a file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let file_name = path
+        .file_name()
+        .with_context(|| format!("{} has no file name", path.display()))?;
+    let tmp = path.with_file_name(format!(".{}.tmp", file_name.to_string_lossy()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+/// One row of `episodes.csv`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeRow {
+    pub episode: u64,
+    /// Training step at the end of the episode.
+    pub end_step: u64,
+    pub steps: u32,
+    /// `success`, `collision` or `time_limit`.
+    pub outcome: String,
+    pub episode_return: f64,
+    pub peak_force: f64,
+    pub final_distance: f64,
+    /// Success rate over the last 20 episodes including this one.
+    pub success_rate_20: f64,
+    /// Collision percentage over all episodes so far.
+    pub collision_pct: f64,
+    /// Algorithm 1's flag after the episode.
+    pub dmp_frozen: bool,
+    pub wall_s: f64,
+}
+
+impl EpisodeRow {
+    pub fn record(&self) -> EpisodeRecord {
+        EpisodeRecord {
+            end_step: self.end_step,
+            success: self.outcome == "success",
+            collision: self.outcome == "collision",
+        }
+    }
+}
+
+pub fn outcome_name(end: EpisodeEnd) -> &'static str {
+    match end {
+        EpisodeEnd::Success => "success",
+        EpisodeEnd::Collision => "collision",
+        EpisodeEnd::TimeLimit => "time_limit",
+    }
+}
+
+/// The run directory and its episode log.
+pub struct RunDir {
+    pub root: PathBuf,
+    pub rows: Vec<EpisodeRow>,
+    records: Vec<EpisodeRecord>,
+}
+
+impl RunDir {
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+
+    /// Creates (or reopens) a run directory. A reopened run keeps the episodes up to
+    /// `keep_episodes` (the checkpoint's count), dropping rows a killed run logged after its
+    /// last checkpoint.
+    pub fn open(root: &Path, keep_episodes: Option<u64>) -> anyhow::Result<RunDir> {
+        std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
+        let csv_path = root.join("episodes.csv");
+        let mut rows = Vec::new();
+        if let Some(keep) = keep_episodes
+            && csv_path.exists()
+        {
+            let mut reader = csv::Reader::from_path(&csv_path)
+                .with_context(|| format!("reading {}", csv_path.display()))?;
+            for (i, row) in reader.deserialize::<EpisodeRow>().enumerate() {
+                let row = row.with_context(|| format!("{}: row {}", csv_path.display(), i + 2))?;
+                if row.episode <= keep {
+                    rows.push(row);
+                }
+            }
+        }
+        let records = rows.iter().map(EpisodeRow::record).collect();
+        let dir = RunDir {
+            root: root.to_owned(),
+            rows,
+            records,
+        };
+        dir.rewrite_csv()?;
+        Ok(dir)
+    }
+
+    fn rewrite_csv(&self) -> anyhow::Result<()> {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        if self.rows.is_empty() {
+            w.write_record([
+                "episode",
+                "end_step",
+                "steps",
+                "outcome",
+                "episode_return",
+                "peak_force",
+                "final_distance",
+                "success_rate_20",
+                "collision_pct",
+                "dmp_frozen",
+                "wall_s",
+            ])?;
+        }
+        for r in &self.rows {
+            w.serialize(r)?;
+        }
+        write_atomic(&self.root.join("episodes.csv"), &w.into_inner()?)
+    }
+
+    /// Appends a finished episode to the log (and to `episodes.csv`, flushed at once so that a
+    /// killed run loses at most the current episode).
+    pub fn log_episode(
+        &mut self,
+        episode: u64,
+        end_step: u64,
+        summary: &EpisodeSummary,
+        dmp_frozen: bool,
+        wall_s: f64,
+    ) -> anyhow::Result<&EpisodeRow> {
+        let record = EpisodeRecord {
+            end_step,
+            success: summary.end == EpisodeEnd::Success,
+            collision: summary.end == EpisodeEnd::Collision,
+        };
+        self.records.push(record);
+        let row = EpisodeRow {
+            episode,
+            end_step,
+            steps: summary.steps,
+            outcome: outcome_name(summary.end).to_owned(),
+            episode_return: summary.total_reward,
+            peak_force: summary.peak_force,
+            final_distance: summary.final_distance,
+            success_rate_20: metrics::recent_success_rate(
+                &self.records,
+                metrics::CONVERGENCE_WINDOW,
+            ),
+            collision_pct: metrics::collision_percentage(&self.records),
+            dmp_frozen,
+            wall_s,
+        };
+        let path = self.root.join("episodes.csv");
+        let mut file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("appending to {}", path.display()))?;
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(Vec::new());
+        w.serialize(&row)?;
+        file.write_all(&w.into_inner()?)
+            .with_context(|| format!("appending to {}", path.display()))?;
+        self.rows.push(row);
+        Ok(self.rows.last().expect("just pushed"))
+    }
+
+    pub fn records(&self) -> &[EpisodeRecord] {
+        &self.records
+    }
+
+    /// Draws `learning_curve.png`: episode return (left axis) and the 20-episode success rate
+    /// against training steps.
+    pub fn plot_learning_curve(&self, title: &str) -> anyhow::Result<PathBuf> {
+        use plotters::prelude::*;
+        let path = self.root.join("learning_curve.png");
+        let tmp = self.root.join(".learning_curve.png.tmp.png");
+        {
+            let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
+            root.fill(&WHITE)?;
+            let (upper, lower) = root.split_vertically(330);
+            let max_step = self.rows.last().map_or(1, |r| r.end_step.max(1)) as f64;
+            let (lo, hi) = self.rows.iter().fold((0.0f64, 1.0f64), |(lo, hi), r| {
+                (lo.min(r.episode_return), hi.max(r.episode_return))
+            });
+            let mut chart = ChartBuilder::on(&upper)
+                .caption(title, ("sans-serif", 22))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.0..max_step, lo..hi)?;
+            chart.configure_mesh().y_desc("episode return").draw()?;
+            chart.draw_series(
+                self.rows
+                    .iter()
+                    .map(|r| Circle::new((r.end_step as f64, r.episode_return), 2, BLUE.filled())),
+            )?;
+            let mut chart = ChartBuilder::on(&lower)
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.0..max_step, 0.0..1.0)?;
+            chart
+                .configure_mesh()
+                .x_desc("training steps")
+                .y_desc("rate")
+                .draw()?;
+            chart
+                .draw_series(LineSeries::new(
+                    self.rows
+                        .iter()
+                        .map(|r| (r.end_step as f64, r.success_rate_20)),
+                    GREEN.stroke_width(2),
+                ))?
+                .label("success rate (last 20)")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GREEN));
+            chart
+                .draw_series(LineSeries::new(
+                    self.rows
+                        .iter()
+                        .map(|r| (r.end_step as f64, r.collision_pct / 100.0)),
+                    RED.stroke_width(2),
+                ))?
+                .label("collision fraction (cumulative)")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
+            chart
+                .configure_series_labels()
+                .border_style(BLACK)
+                .background_style(WHITE.mix(0.8))
+                .draw()?;
+            root.present()?;
+        }
+        std::fs::rename(&tmp, &path).with_context(|| format!("renaming to {}", path.display()))?;
+        Ok(path)
+    }
+}
