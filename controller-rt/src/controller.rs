@@ -99,6 +99,8 @@ pub struct Controller {
     obs: ObservationAccumulator,
     /// A non-teleport reset zeroes the sensor when the move ends.
     zero_after_reset: bool,
+    /// Tick count when the current hold began (see `submit_action`).
+    held_since_tick: u64,
 }
 
 impl Controller {
@@ -127,6 +129,7 @@ impl Controller {
             command: Pose::IDENTITY,
             obs: ObservationAccumulator::new(),
             zero_after_reset: false,
+            held_since_tick: 0,
         }
     }
 
@@ -214,8 +217,11 @@ impl Controller {
             reference_wrench: a.reference_wrench,
             gains: self.map.map(&a.controller),
         };
-        if self.supervisor.on_action() {
-            // Resuming from a stale hold: the law starts again where the arm stands.
+        if self.supervisor.on_action() && self.tick != self.held_since_tick {
+            // Resuming from a hold during which the arm was commanded to stand still: the law
+            // starts again where the arm stands. A hold without ticks (lockstep: the robot does
+            // not advance between actions) changed nothing, so the law state is kept and the
+            // daemon's lockstep path stays identical to the in-process one.
             self.law.reset(&self.state.pose);
         }
         Ok(())
@@ -224,7 +230,11 @@ impl Controller {
     /// Holds because no action came in time (detected by the caller, e.g. the lockstep loop on
     /// the wall clock); the next valid action resumes.
     pub fn hold_stale(&mut self) -> bool {
-        self.supervisor.hold_stale(&self.state.pose)
+        let held = self.supervisor.hold_stale(&self.state.pose);
+        if held {
+            self.held_since_tick = self.tick;
+        }
+        held
     }
 
     /// Periods the loop skipped after an overrun count toward the stale-action timer.
@@ -248,7 +258,12 @@ impl Controller {
     fn tick_inner(&mut self, robot: &mut dyn Robot) -> Result<TickReport, RobotError> {
         robot.wait_for_cycle()?;
         self.state = robot.read_state()?;
+        let was_holding = self.supervisor.state() == SupervisorState::Holding;
         let fault = self.supervisor.check_state(&self.state);
+        if !was_holding && self.supervisor.state() == SupervisorState::Holding {
+            // This tick commands the hold pose, so the tick count will differ on resume.
+            self.held_since_tick = self.tick;
+        }
         if fault.is_some() {
             self.end_episode_on_fault();
         }
@@ -570,6 +585,30 @@ mod tests {
         assert_eq!(o.episode_end, EpisodeEnd::Fault.code());
         assert_eq!(o.fault, FaultCode::ForceLimit.code());
         assert_eq!(c.start_episode(4, false), ReplyCode::Rejected);
+    }
+
+    #[test]
+    fn lockstep_hold_without_ticks_keeps_the_law_state() {
+        let (mut c, mut r) = setup(0.3);
+        c.start_episode(5, true);
+        let goal = [0.0, 0.0, 0.28, 0.0, 0.0, 0.0, 1.0];
+        let (_, ok) = c
+            .step_action(&action(&c, 1, goal, [1.0; 6], [0.0; 6]), &mut r)
+            .unwrap();
+        ok.unwrap();
+        let target = *c.law().target();
+        assert_ne!(target, r.state.pose, "servo target leads the lagging arm");
+        assert!(c.hold_stale());
+        assert_eq!(c.state(), SupervisorState::Holding);
+        assert_eq!(c.counters().stale_holds, 1);
+        c.submit_action(&action(&c, 2, goal, [1.0; 6], [0.0; 6]))
+            .unwrap();
+        assert_eq!(c.state(), SupervisorState::Running);
+        assert_eq!(
+            *c.law().target(),
+            target,
+            "no tick passed: nothing to re-anchor"
+        );
     }
 
     #[test]

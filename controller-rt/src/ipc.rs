@@ -18,10 +18,10 @@
 //! Ports of `ipc::Service` are `!Send`: an [`Endpoint`] or [`Client`] must be created on the
 //! thread that uses it.
 //!
-//! Allocations: every `send_copy` of iceoryx2 0.10 allocates once (the sample handle); receive,
-//! notify and try_wait do not. The daemon therefore makes 1 allocation per published state
-//! (500/s) and 2 per observation (message + the event is free); the law, the supervisor and the
-//! loop itself make none (see `tests/alloc.rs`).
+//! Allocations (measured by `tests/alloc.rs`): every `send_copy` of iceoryx2 0.10 allocates once
+//! (the sample handle); receive, notify, try_wait and an empty receive do not. The daemon thus
+//! makes 1 allocation per published state (500/s) and 1 per observation (20/s); the law, the
+//! supervisor and the loop body make none.
 
 use iceoryx2::port::client::Client as IoxClient;
 use iceoryx2::port::listener::Listener;

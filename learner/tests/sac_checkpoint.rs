@@ -11,7 +11,7 @@ fn tiny() -> SacConfig {
         hidden: vec![32, 32],
         batch_size: 16,
         learning_starts: 50,
-        buffer_capacity: 300,
+        buffer_capacity: 250,
         cuda: false,
         ..SacConfig::default()
     }
@@ -84,31 +84,40 @@ fn round_trip_gives_identical_next_actions_and_losses() {
     assert!(same_params(&params(&a), &params(&b)));
 }
 
-/// A run checkpointed at 150, "killed" at 190 (its state dropped) and resumed to 300 ends
-/// exactly where an uninterrupted 300-step run ends, buffer wrapped around included.
+/// A run checkpointed mid-episode (120) or at an episode boundary (200), "killed" 40 steps
+/// later (its state dropped) and resumed to 300 ends exactly where an uninterrupted 300-step
+/// run ends, buffer wrap-around (capacity 250) included.
 #[test]
 fn resume_after_simulated_kill_matches_uninterrupted_run() {
-    let dir = tempfile::tempdir().unwrap();
     let mut full = trainer(5);
-    run(&mut full, 400);
+    run(&mut full, 300);
+    for at in [120u64, 200] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut killed = trainer(5);
+        run(&mut killed, at);
+        killed.save_checkpoint(dir.path(), 2).unwrap();
+        run(&mut killed, 40);
+        drop(killed);
 
-    let mut killed = trainer(5);
-    run(&mut killed, 150);
-    killed.save_checkpoint(dir.path(), 2).unwrap();
-    run(&mut killed, 40);
-    drop(killed);
-
-    let mut resumed = trainer(5);
-    let from = resumed.resume_latest(dir.path()).unwrap().unwrap();
-    assert!(from.ends_with("step-000000000150"));
-    assert_eq!(resumed.counters.steps, 150);
-    assert_eq!(resumed.agent.updates, 100);
-    run(&mut resumed, 250);
-    assert_eq!(full.counters, resumed.counters);
-    assert_eq!(full.agent.updates, resumed.agent.updates);
-    assert_eq!(buffer_rows(&full), buffer_rows(&resumed));
-    assert_eq!(full.buffer.position(), resumed.buffer.position());
-    assert!(same_params(&params(&full), &params(&resumed)));
+        let mut resumed = trainer(5);
+        let from = resumed.resume_latest(dir.path()).unwrap().unwrap();
+        assert!(from.ends_with(format!("step-{at:012}")));
+        assert_eq!(resumed.counters.steps, at);
+        assert_eq!(resumed.agent.updates, at - 50);
+        run(&mut resumed, 300 - at);
+        assert_eq!(full.counters, resumed.counters, "checkpoint at {at}");
+        assert_eq!(full.agent.updates, resumed.agent.updates);
+        assert_eq!(
+            buffer_rows(&full),
+            buffer_rows(&resumed),
+            "checkpoint at {at}"
+        );
+        assert_eq!(full.buffer.position(), resumed.buffer.position());
+        assert!(
+            same_params(&params(&full), &params(&resumed)),
+            "checkpoint at {at}"
+        );
+    }
 }
 
 #[test]

@@ -23,7 +23,7 @@ fn small_config() -> HgcilConfig {
         dropout: 0.1,
         learning_rate: 3e-3,
         batch_size: 256,
-        max_epochs: 40,
+        max_epochs: 25,
         patience: 10,
         validation_fraction: 0.1,
         finetune_steps: 100,

@@ -11,6 +11,7 @@
 //! point (centre of the stem's bottom face). See `docs/sim.md`.
 
 pub mod cell;
+pub mod emulator;
 pub mod expert;
 pub mod geometry;
 pub mod planner;

@@ -1,7 +1,9 @@
 //! `learner train`: learn a new insertion task on the embedded simulator (controller law,
 //! supervisor and rapier simulation in-process, in lockstep).
 
+use crate::dmp::Variant;
 use crate::insertion::env::LocalInsertionEnv;
+use crate::insertion::il_agent::{AdmpAgent, DemoAgent, expert_demonstrations};
 use crate::insertion::metrics;
 use crate::insertion::modular::ModularLearning;
 use crate::insertion::run::{RunDir, write_atomic};
@@ -89,15 +91,43 @@ where
     }
 }
 
-fn subgoal_policy(method: Method) -> anyhow::Result<Box<dyn SubgoalPolicy + Send>> {
-    match method {
+/// Builds the IL agent of `method` for `task`, from `base`'s demonstrations (ADMP variants) or
+/// the task's own (DEMO), demonstrated by the simulator's scripted expert.
+fn subgoal_policy(
+    cfg: &LearnerConfig,
+    task: &shared::config::TaskConfig,
+) -> anyhow::Result<Box<dyn SubgoalPolicy + Send>> {
+    let k = cfg.demonstrations as usize;
+    match cfg.method {
         Method::None => Ok(Box::new(GoalAsSubgoal)),
-        other => bail!(
-            "method `{}` needs the trajectory-learning agent (ADMP + HGCIL), which `learner \
-             train` does not drive yet; use --method none, or `learner traj` / `learner skill` \
-             for the trajectory tools",
-            method_name(other)
-        ),
+        Method::Demo => {
+            let demos = expert_demonstrations(task, k, cfg.seed)?;
+            Ok(Box::new(DemoAgent::new(&demos, &cfg.dmp, &cfg.hgcil, cfg.seed)?))
+        }
+        method => {
+            let variant = Variant::from_method(method)
+                .with_context(|| format!("method {} has no DMP variant", method_name(method)))?;
+            let base_name = cfg
+                .base_task
+                .clone()
+                .or_else(|| task.base_task.clone())
+                .unwrap_or_else(|| task.name.clone());
+            let base = sim::load_task(&base_name)?;
+            let demos = expert_demonstrations(&base, k, cfg.seed)?;
+            eprintln!(
+                "IL agent: {} demonstrations of {} -> ADMP ({}) + HGCIL",
+                demos.len(),
+                base.name,
+                variant.label()
+            );
+            Ok(Box::new(AdmpAgent::new(
+                &demos,
+                variant,
+                &cfg.dmp,
+                &cfg.hgcil,
+                cfg.seed,
+            )?))
+        }
     }
 }
 
@@ -124,7 +154,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     tch::set_num_threads(threads.max(1));
 
     let task = sim::load_task(&cfg.task)?;
-    let subgoals = subgoal_policy(cfg.method)?;
+    let subgoals = subgoal_policy(&cfg, &task)?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
             "runs/{}-{}-s{}",

@@ -39,9 +39,9 @@ impl GaussianBasis {
     }
 
     /// The regressors of eq. 2 at phase `s`: `out[i] = s psi_i(s) / sum_j psi_j(s)`, so that
-    /// `f(s) = sum_i w_i out[i]`. Computed with the largest exponent factored out, so it neither
+    /// `f(s) = sum_i w_i out[i]`; returns the range of indices that are not exactly zero. Computed with the largest exponent factored out, so it neither
     /// underflows nor divides by zero for any `s` in `[0, 1]`.
-    pub fn regressors(&self, s: f64, out: &mut [f64]) {
+    pub fn regressors(&self, s: f64, out: &mut [f64]) -> std::ops::Range<usize> {
         debug_assert_eq!(out.len(), self.len());
         let mut max = f64::NEG_INFINITY;
         for (o, (&c, &h)) in out.iter_mut().zip(self.centers.iter().zip(&self.widths)) {
@@ -49,19 +49,24 @@ impl GaussianBasis {
             max = max.max(*o);
         }
         let mut sum = 0.0;
-        for o in out.iter_mut() {
+        let (mut lo, mut hi) = (out.len(), 0);
+        for (i, o) in out.iter_mut().enumerate() {
             let a = *o - max;
             *o = if a < -NEGLIGIBLE_EXPONENT {
                 0.0
             } else {
+                lo = lo.min(i);
+                hi = i + 1;
                 a.exp()
             };
             sum += *o;
         }
         let scale = s / sum;
-        for o in out.iter_mut() {
+        for o in &mut out[lo..hi] {
             *o *= scale;
         }
+        // Outside this range every regressor is exactly 0: callers may skip it.
+        lo..hi
     }
 }
 

@@ -510,12 +510,12 @@ impl<'a> System<'a> {
 
     fn forcing(&self, t: f64, r: &mut [f64]) -> Drive {
         let s = self.dmp.canonical.phase(t, self.o.tau);
-        self.dmp.basis.regressors(s, r);
+        let active = self.dmp.basis.regressors(s, r);
         let k = self.dmp.stiffness;
         let push = std::array::from_fn(|d| {
-            let f: f64 = self.dmp.weights[d]
+            let f: f64 = self.dmp.weights[d][active.clone()]
                 .iter()
-                .zip(r.iter())
+                .zip(&r[active.clone()])
                 .map(|(w, r)| w * r)
                 .sum();
             // sum_i r_i = s, so adding an offset to every weight adds offset * s to f.
@@ -537,7 +537,7 @@ impl<'a> System<'a> {
         }
         let phi = Vector3::new(y[6], y[7], y[8]);
         let eta = Vector3::new(y[9], y[10], y[11]);
-        let phid = -(so3::right_jacobian_inverse(&phi) * eta) / tau;
+        let phid = -so3::right_jacobian_inverse_times(&phi, &eta) / tau;
         for i in 0..3 {
             dy[6 + i] = phid[i];
             dy[9 + i] = (k * phi[i] + drive.push[3 + i] - d * eta[i]) / tau;

@@ -41,6 +41,20 @@ pub fn right_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + h * 0.5 + h * h * c
 }
 
+/// `right_jacobian_inverse(phi) * v` with two cross products instead of a matrix (the RK4
+/// derivative calls this four times per step).
+pub fn right_jacobian_inverse_times(phi: &Vector3<f64>, v: &Vector3<f64>) -> Vector3<f64> {
+    let t2 = phi.norm_squared();
+    let t = t2.sqrt();
+    let c = if t < 1e-4 {
+        1.0 / 12.0 + t2 / 720.0
+    } else {
+        1.0 / t2 - (1.0 + t.cos()) / (2.0 * t * t.sin())
+    };
+    let pv = phi.cross(v);
+    v + pv * 0.5 + phi.cross(&pv) * c
+}
+
 /// Chart coordinates of `q` for goal `g`: `2 log(g * conj(q))`, angle in `[0, pi]`.
 pub fn to_chart(q: &UnitQuaternion<f64>, goal: &UnitQuaternion<f64>) -> Vector3<f64> {
     rotation_vector(&(goal * q.inverse()))
@@ -82,6 +96,9 @@ mod tests {
         ] {
             let p = right_jacobian(&phi) * right_jacobian_inverse(&phi);
             assert!((p - Matrix3::identity()).norm() < 1e-9, "{phi:?}");
+            let v = Vector3::new(0.3, -1.0, 0.7);
+            let d = right_jacobian_inverse(&phi) * v - right_jacobian_inverse_times(&phi, &v);
+            assert!(d.norm() < 1e-12);
         }
     }
 

@@ -3,6 +3,7 @@
 //! reports (steps to converge, collision percentage).
 
 pub mod env;
+pub mod il_agent;
 pub mod metrics;
 pub mod modular;
 pub mod reward;

@@ -248,11 +248,8 @@ pub fn save<E: Environment>(
         },
         needs_reset: tr.needs_reset,
         obs: tr.obs.clone(),
-        env_state: if tr.needs_reset {
-            None
-        } else {
-            tr.env.snapshot()
-        },
+        // Also at an episode boundary: the environment's generator decides the next reset.
+        env_state: tr.env.snapshot(),
         buffer: BufferMeta {
             capacity: tr.buffer.capacity(),
             len: tr.buffer.len,
@@ -480,11 +477,12 @@ pub fn load<E: Environment>(dir: &Path, tr: &mut Trainer<E>) -> Result<(), Check
     tr.obs.copy_from_slice(&meta.obs);
     tr.needs_reset = meta.needs_reset;
     // An environment that cannot resume mid-episode starts a new one.
-    match &meta.env_state {
-        Some(s) if !meta.needs_reset && tr.env.restore(s).is_err() => tr.needs_reset = true,
-        Some(_) => {}
-        None if !meta.needs_reset => tr.needs_reset = true,
-        None => {}
+    let restored = match &meta.env_state {
+        Some(s) => tr.env.restore(s).is_ok(),
+        None => false,
+    };
+    if !restored {
+        tr.needs_reset = true;
     }
     Ok(())
 }

@@ -55,7 +55,7 @@ impl<E: Environment> Trainer<E> {
     pub fn new(env: E, cfg: &SacConfig, seed: u64) -> Self {
         let o = env.observation_spec().dim();
         let a = env.action_spec().dim();
-        // Never allocate more than the run could fill is left to the caller; capacity as config.
+        // Capacity as configured; pages of the preallocated buffer are touched only as it fills.
         let capacity = usize::try_from(cfg.buffer_capacity).unwrap_or(usize::MAX);
         Self {
             agent: Sac::new(cfg, o, a, seed),

@@ -626,6 +626,25 @@ impl TaskConfig {
                 || format!("foot {i} is above the part's top"),
             );
         }
+        let mut order: Vec<usize> = (0..groove.pockets.len()).collect();
+        order.sort_by(|&a, &b| {
+            groove.pockets[a]
+                .bottom
+                .total_cmp(&groove.pockets[b].bottom)
+        });
+        for w in order.windows(2) {
+            let (lo, hi) = (&groove.pockets[w[0]], &groove.pockets[w[1]]);
+            v.check(
+                hi.bottom > lo.bottom + lo.height,
+                &format!("groove.pockets[{}].bottom", w[1]),
+                || {
+                    format!(
+                        "pocket {} overlaps pocket {}: lips need solid between",
+                        w[1], w[0]
+                    )
+                },
+            );
+        }
         v.check(
             groove.slot_width > part.stem_width + groove.stem_clearance,
             "groove.slot_width",
