@@ -49,6 +49,9 @@ setup-torch:
 	  "$(VENV)/bin/pip" install --disable-pip-version-check --quiet "torch==$(TORCH_VERSION)"; \
 	  "$(VENV)/bin/python" -W ignore -c "import torch; assert torch.__version__.split('+')[0] == '$(TORCH_VERSION)', torch.__version__"; \
 	fi
+	@# ur_rtde (UR's de-facto client library) is the real peer the emulator tests talk to.
+	@"$(VENV)/bin/python" -c "import rtde_control, rtde_receive, dashboard_client" 2>/dev/null || \
+	  { echo "setup: installing ur-rtde==1.6.5 into $(VENV)"; "$(VENV)/bin/pip" install --disable-pip-version-check --quiet "ur-rtde==1.6.5"; }
 
 ## env: print the environment the other targets use (eval "$(make -s env)" to build by hand)
 env:

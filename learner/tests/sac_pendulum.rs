@@ -4,6 +4,7 @@
 //! (or `cargo run --release -p learner -- sac pendulum --seed S` per seed).
 
 use learner::env::Pendulum;
+use learner::sac::train::{default_threads, tune_allocator};
 use learner::sac::{Trainer, evaluate};
 use shared::config::SacConfig;
 use std::time::Instant;
@@ -11,7 +12,8 @@ use std::time::Instant;
 #[test]
 #[ignore = "several minutes; see the module docs"]
 fn sac_solves_pendulum_in_2_of_3_seeds() {
-    tch::set_num_threads(2);
+    tune_allocator();
+    tch::set_num_threads(default_threads());
     let cfg = SacConfig {
         cuda: false,
         ..SacConfig::default()

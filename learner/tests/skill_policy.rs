@@ -15,6 +15,7 @@ const LEN: usize = 60;
 /// Small and quick: the 3 x 256 default is the CLI's.
 fn small_config() -> HgcilConfig {
     HgcilConfig {
+        profile_len: LEN as u32,
         // W_s spans the whole trajectory: at run time p_h is the task's goal, so the training
         // triplets must contain goals that far ahead (docs/trajectory.md).
         window_goal: LEN as u32 - 1,
@@ -269,4 +270,41 @@ fn finetuning_on_an_adapted_profile_uses_its_step_budget_and_lowers_the_loss() {
     assert_eq!(policy.meta.finetune_steps, 200);
     assert!(loss.is_finite());
     assert!(after < before, "{before} -> {after}");
+}
+
+/// The same bar on the simulator's scripted demonstrations of the base task (`configs/demos/`,
+/// RTDE-recorder layout), when the `sim` crate has written them; skipped (with a note) otherwise.
+#[test]
+fn skill_policy_on_simulator_demonstrations_beats_bc() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/demos");
+    if !dir.is_dir() {
+        println!("{} absent: skipped", dir.display());
+        return;
+    }
+    let demos = learner::demos::load_all(&[dir]).unwrap();
+    let trajs: Vec<Vec<Pose>> = demos.iter().map(|d| d.resampled(LEN)).collect();
+    let opts = TrainOptions {
+        config: small_config(),
+        seed: 3,
+        augment: true,
+    };
+    let hgcil = SkillPolicy::train(PolicyKind::Hgcil, &trajs, &opts).unwrap();
+    let bc = SkillPolicy::train(PolicyKind::BehaviourCloning, &trajs, &opts).unwrap();
+    let fo = FollowOptions {
+        gain: 0.5,
+        steps: 80,
+        ..Default::default()
+    };
+    let (mut h, mut b, mut n) = (0, 0, 0);
+    for (i, t) in trajs.iter().enumerate() {
+        let goal = *t.last().unwrap();
+        for s in perturbed(&t[0], 10, 20 + i as u64) {
+            h += usize::from(follow(&hgcil, s, goal, &fo).success);
+            b += usize::from(follow(&bc, s, goal, &fo).success);
+            n += 1;
+        }
+    }
+    println!("simulator demonstrations: HGCIL {h}/{n}, BC {b}/{n}");
+    assert!(h * 10 >= n * 9, "HGCIL {h}/{n}");
+    assert!(h > b, "HGCIL {h} vs BC {b}");
 }

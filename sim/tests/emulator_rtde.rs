@@ -215,7 +215,8 @@ fn servo_program_moves_the_tcp_and_its_watchdog_stops_it() {
         }
     }
     let (ticks, v) = stopped.expect("watchdog did not stop the program");
-    assert!((145..=160).contains(&ticks), "stopped after {ticks} ticks");
+    // 150 ticks after the program last saw a change, plus the delivery latency of that kick.
+    assert!((145..=200).contains(&ticks), "stopped after {ticks} ticks");
     assert_eq!(value_i32(&v[4]), 2, "stopped by the watchdog");
     assert_eq!(dash.command("programState"), "STOPPED insertion_servo");
 }
@@ -230,7 +231,7 @@ fn protective_stop_halts_motion_until_unlocked() {
     c.start();
     let start_pose = emu.tcp_pose();
     let target = Pose::new(
-        start_pose.position + nalgebra::Vector3::new(0.0, 0.0, 0.03),
+        start_pose.position + nalgebra::Vector3::new(0.0, 0.0, 0.1),
         start_pose.orientation,
     );
     let mut dash = Dashboard::connect(emu.dashboard_addr());
@@ -255,9 +256,16 @@ fn protective_stop_halts_motion_until_unlocked() {
         speed.iter().all(|v| v.abs() < 1e-6),
         "still moving: {speed:?}"
     );
+    // At rest, it stays there however long the client keeps commanding (0.1 m takes the servo
+    // over 0.4 s, so the stop came well before the target).
     let halted = pose_of(&last[1]);
+    let later = servo(&mut c, &out, &inp, &target, 100, 290);
     assert!(
-        halted.distance(&target) > 0.01,
+        pose_of(&later[1]).distance(&halted) < 1e-9,
+        "moved while stopped"
+    );
+    assert!(
+        halted.distance(&target) > 0.03,
         "reached the target despite the stop"
     );
     assert_eq!(
@@ -266,7 +274,7 @@ fn protective_stop_halts_motion_until_unlocked() {
     );
     // Programs do not start while stopped.
     upload_program(emu.script_addr(), &servo_program());
-    let last = servo(&mut c, &out, &inp, &target, 50, 300);
+    let last = servo(&mut c, &out, &inp, &target, 50, 390);
     assert_eq!(value_u32(&last[3]), 1);
 
     assert_eq!(

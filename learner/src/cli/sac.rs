@@ -1,7 +1,7 @@
 //! `learner sac ...`: SAC experiments on the validation environment, and the update benchmark.
 
 use crate::env::{Environment, Pendulum};
-use crate::sac::train::{install_signal_handlers, stop_requested, tune_allocator};
+use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use crate::sac::{ReplayBuffer, Sac, Trainer, evaluate, rng::Stream};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -116,17 +116,7 @@ pub fn run(args: SacArgs) -> anyhow::Result<()> {
 }
 
 fn set_threads(threads: Option<i32>) {
-    let n = threads.unwrap_or_else(|| {
-        let cores = std::thread::available_parallelism()
-            .map(|n| n.get() as f64)
-            .unwrap_or(1.0);
-        let load = std::fs::read_to_string("/proc/loadavg")
-            .ok()
-            .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
-            .unwrap_or(0.0);
-        (cores - load).round().max(1.0) as i32
-    });
-    tch::set_num_threads(n.max(1));
+    tch::set_num_threads(threads.unwrap_or_else(default_threads).max(1));
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {

@@ -46,6 +46,10 @@ pub struct TrainArgs {
     pub no_augment: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// libtorch intra-op threads. 1 by default: on a small, busy machine more threads than free
+    /// cores make each step many times slower (measured 86 ms vs 3.7 ms per 3 x 256 step).
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
 }
 
 #[derive(Debug, Args)]
@@ -75,6 +79,9 @@ pub struct EvalArgs {
 pub struct BenchArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// libtorch intra-op threads (see `skill train --threads`).
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
 }
 
 pub fn run(args: SkillArgs) -> anyhow::Result<()> {
@@ -93,6 +100,7 @@ fn hgcil_config(path: Option<&std::path::Path>) -> anyhow::Result<HgcilConfig> {
 }
 
 fn train(a: TrainArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
     let dmp = dmp_config(a.config.as_deref())?;
     let cfg = hgcil_config(a.config.as_deref())?;
     let demos = demos::load_all(&a.demos)?;
@@ -188,6 +196,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
 }
 
 fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
     let dmp = dmp_config(a.config.as_deref())?;
     let cfg = hgcil_config(a.config.as_deref())?;
     let demos = synthetic::l_insertion_set(6, 1, &Default::default(), 125.0);

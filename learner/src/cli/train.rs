@@ -9,7 +9,7 @@ use crate::insertion::modular::ModularLearning;
 use crate::insertion::run::{RunDir, write_atomic};
 use crate::insertion::subgoal::{GoalAsSubgoal, SubgoalPolicy};
 use crate::sac::Trainer;
-use crate::sac::train::{install_signal_handlers, stop_requested};
+use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use anyhow::{Context, bail};
 use clap::Args;
 use shared::config::{ControllerConfig, LearnerConfig, Method};
@@ -42,7 +42,7 @@ pub struct TrainArgs {
     /// Continue from the newest checkpoint in the run directory.
     #[arg(long)]
     pub resume: bool,
-    /// libtorch threads (default: the available cores).
+    /// libtorch threads (default: the cores minus the current load average, at least 1).
     #[arg(long)]
     pub threads: Option<i32>,
     /// No progress bar (one line per 20 episodes instead), for logs.
@@ -102,7 +102,7 @@ fn subgoal_policy(
         Method::None => Ok(Box::new(GoalAsSubgoal)),
         Method::Demo => {
             let demos = expert_demonstrations(task, k, cfg.seed)?;
-            Ok(Box::new(DemoAgent::new(&demos, &cfg.dmp, &cfg.hgcil, cfg.seed)?))
+            Ok(Box::new(DemoAgent::new(&demos, &cfg.hgcil, cfg.seed)?))
         }
         method => {
             let variant = Variant::from_method(method)
@@ -121,11 +121,7 @@ fn subgoal_policy(
                 variant.label()
             );
             Ok(Box::new(AdmpAgent::new(
-                &demos,
-                variant,
-                &cfg.dmp,
-                &cfg.hgcil,
-                cfg.seed,
+                &demos, variant, &cfg.dmp, &cfg.hgcil, cfg.seed,
             )?))
         }
     }
@@ -148,10 +144,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32));
-    tch::set_num_threads(threads.max(1));
+    tune_allocator();
+    tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
 
     let task = sim::load_task(&cfg.task)?;
     let subgoals = subgoal_policy(&cfg, &task)?;

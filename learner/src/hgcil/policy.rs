@@ -656,8 +656,7 @@ impl FastMlp {
             debug_assert_eq!(cur.len(), *cols);
             let mut next = b.clone();
             for (r, out) in next.iter_mut().enumerate() {
-                let row = &w[r * cols..(r + 1) * cols];
-                *out += row.iter().zip(&cur).map(|(a, b)| a * b).sum::<f32>();
+                *out += dot(&w[r * cols..(r + 1) * cols], &cur);
             }
             debug_assert_eq!(next.len(), *rows);
             if i < last {
@@ -669,4 +668,22 @@ impl FastMlp {
         }
         cur
     }
+}
+
+/// Dot product in eight independent lanes: a plain iterator sum of f32 is a serial dependency
+/// chain that the compiler may not reorder, this one vectorises.
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let chunks = a.len() / 8;
+    for c in 0..chunks {
+        let (x, y) = (&a[c * 8..c * 8 + 8], &b[c * 8..c * 8 + 8]);
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut sum: f32 = acc.iter().sum();
+    for i in chunks * 8..a.len() {
+        sum += a[i] * b[i];
+    }
+    sum
 }

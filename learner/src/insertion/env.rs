@@ -155,18 +155,15 @@ impl LocalInsertionEnv {
             obs[k] = v.clamp(-10.0, 10.0) as f32;
             k += 1;
         };
-        for i in 0..6 {
-            put(e[i] / self.reward_cfg.pose_max[i]);
+        for (v, m) in e.iter().zip(&self.reward_cfg.pose_max) {
+            put(v / m);
         }
-        for i in 0..6 {
-            put(o.twist[i] / TWIST_SCALE[i]);
+        for (v, m) in o.twist.iter().zip(&TWIST_SCALE) {
+            put(v / m);
         }
-        for i in 0..6 {
-            put(o.wrench[i] / max_w[i]);
-        }
-        for sample in &o.wrench_history {
-            for i in 0..6 {
-                put(sample[i] / max_w[i]);
+        for sample in std::iter::once(&o.wrench).chain(&o.wrench_history) {
+            for (v, m) in sample.iter().zip(max_w) {
+                put(v / m);
             }
         }
         for p in self.dmp_params {

@@ -71,7 +71,7 @@ impl AdmpAgent {
         let admp = Admp::fit(base_demos, dmp).context("fitting the base demonstrations' DMPs")?;
         let profile: Vec<Vec<Pose>> = base_demos
             .iter()
-            .map(|d| d.resampled(dmp.resample_len as usize))
+            .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
         let policy = SkillPolicy::train(PolicyKind::Hgcil, &profile, &train_options(hgcil, seed))
             .context("training the skill policy on the base profile")?;
@@ -108,7 +108,11 @@ impl SubgoalPolicy for AdmpAgent {
             .admp
             .adapt(*start, *goal, &params, self.variant, |_| {})
             .context("adapting the DMPs")?;
-        let profile: Vec<Vec<Pose>> = rollouts.into_iter().map(|r| r.poses).collect();
+        let n = self.hgcil.profile_len as usize;
+        let profile: Vec<Vec<Pose>> = rollouts
+            .iter()
+            .map(|r| crate::demos::resample(&r.times, &r.poses, n))
+            .collect();
         self.policy
             .finetune(
                 &profile,
@@ -131,15 +135,10 @@ pub struct DemoAgent {
 }
 
 impl DemoAgent {
-    pub fn new(
-        demos: &[Demonstration],
-        dmp: &DmpConfig,
-        hgcil: &HgcilConfig,
-        seed: u64,
-    ) -> anyhow::Result<Self> {
+    pub fn new(demos: &[Demonstration], hgcil: &HgcilConfig, seed: u64) -> anyhow::Result<Self> {
         let profile: Vec<Vec<Pose>> = demos
             .iter()
-            .map(|d| d.resampled(dmp.resample_len as usize))
+            .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
         let policy = SkillPolicy::train(PolicyKind::Hgcil, &profile, &train_options(hgcil, seed))
             .context("training the skill policy on the task's demonstrations")?;

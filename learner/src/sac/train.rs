@@ -203,6 +203,21 @@ pub fn tune_allocator() {
     }
 }
 
+/// A libtorch intra-op thread count for this machine now: the available cores minus the
+/// 1-minute load average (rounded), at least 1. GNU OpenMP threads that share cores with other
+/// busy processes spin at every barrier; measured on 2 cores at a load of 3-5, two threads ran
+/// a SAC update 4-8x slower than one.
+pub fn default_threads() -> i32 {
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get() as f64)
+        .unwrap_or(1.0);
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .unwrap_or(0.0);
+    (cores - load).round().max(1.0) as i32
+}
+
 static STOP: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(sig: libc::c_int) {

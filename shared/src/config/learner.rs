@@ -104,7 +104,11 @@ pub struct DmpConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HgcilConfig {
-    /// Goal window W_s.
+    /// Samples per trajectory the triplets are built from (each demonstration or adapted
+    /// rollout is resampled to this length).
+    pub profile_len: u32,
+    /// Goal window W_s. At run time p_h is the task's goal, so W_s must reach from the start to
+    /// the goal: at least `profile_len - 1`.
     pub window_goal: u32,
     /// Subgoal window W_m.
     pub window_subgoal: u32,
@@ -212,17 +216,21 @@ impl Default for DmpConfig {
 
 impl Default for HgcilConfig {
     fn default() -> Self {
+        // W_s spans the whole 50-sample profile (see `window_goal`); the epoch and fine-tuning
+        // budgets keep the one-time training near 30 s and the per-episode fine-tuning near
+        // 0.3 s on a 2-core CPU (docs/trajectory.md).
         Self {
-            window_goal: 40,
-            window_subgoal: 10,
+            profile_len: 50,
+            window_goal: 49,
+            window_subgoal: 5,
             hidden: vec![256, 256, 256],
             dropout: 0.1,
             learning_rate: 1e-3,
             batch_size: 128,
-            max_epochs: 100,
-            patience: 10,
+            max_epochs: 40,
+            patience: 5,
             validation_fraction: 0.1,
-            finetune_steps: 500,
+            finetune_steps: 100,
         }
     }
 }
@@ -317,6 +325,7 @@ impl Validate for DmpConfig {
 
 impl Validate for HgcilConfig {
     fn validate(&self, v: &mut Validator) {
+        v.int_range("profile_len", self.profile_len.into(), 2, 100_000);
         v.int_range("window_goal", self.window_goal.into(), 1, 100_000);
         v.int_range(
             "window_subgoal",

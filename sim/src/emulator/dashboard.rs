@@ -34,7 +34,14 @@ pub(super) fn serve(stream: TcpStream, shared: Arc<Shared>) {
         if shared.stop.load(Ordering::Relaxed) {
             return;
         }
-        match reader.read_until(b'\n', &mut line) {
+        let read = reader.read_until(b'\n', &mut line);
+        // Bytes read before a timeout stay in `line`; a client that never sends a newline
+        // must not grow it without bound.
+        if line.len() > 4096 {
+            eprintln!("ur-emulator: dashboard command over 4096 bytes, closing");
+            return;
+        }
+        match read {
             Ok(0) => return,
             Ok(_) if !line.ends_with(b"\n") => continue,
             Ok(_) => {}
@@ -47,10 +54,6 @@ pub(super) fn serve(stream: TcpStream, shared: Arc<Shared>) {
                 continue;
             }
             Err(_) => return,
-        }
-        if line.len() > 4096 {
-            eprintln!("ur-emulator: dashboard command over 4096 bytes, closing");
-            return;
         }
         let command = String::from_utf8_lossy(&line).trim().to_owned();
         line.clear();
