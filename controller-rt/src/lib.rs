@@ -28,6 +28,7 @@ pub mod rt;
 #[cfg(feature = "sim")]
 pub mod sim_backend;
 pub mod supervisor;
+pub mod ur3e;
 
 pub use controller::{Controller, Setpoint, TickReport};
 pub use law::{ControlLaw, GainMap, Gains, LawInput, LawOutput, TwistLimits};

@@ -77,9 +77,15 @@ fn make_robot(cfg: &ControllerConfig) -> anyhow::Result<Box<dyn Robot + Send>> {
             #[cfg(not(feature = "sim"))]
             anyhow::bail!("backend = \"sim\" needs controller-rt built with the `sim` feature")
         }
-        BackendKind::Ur3e => anyhow::bail!(
-            "backend = \"ur3e\": the UR3e RTDE backend is not part of this build yet (its own issue); use backend = \"sim\""
-        ),
+        BackendKind::Ur3e => {
+            let r = controller_rt::ur3e::Ur3eRobot::connect(&cfg.ur3e).with_context(|| {
+                format!(
+                    "connecting to the UR3e at {} (RTDE port {})",
+                    cfg.ur3e.host, cfg.ur3e.rtde_port
+                )
+            })?;
+            Ok(Box::new(r))
+        }
     }
 }
 

@@ -143,3 +143,81 @@ fn following_the_expert_path_succeeds() {
     assert!(last.terminated && !last.truncated);
     assert!(last.reward > 90.0, "success bonus missing: {}", last.reward);
 }
+
+fn tiny_sac() -> shared::config::SacConfig {
+    shared::config::SacConfig {
+        hidden: vec![16, 16],
+        batch_size: 8,
+        learning_starts: 10,
+        buffer_capacity: 500,
+        cuda: false,
+        ..Default::default()
+    }
+}
+
+/// Algorithm 1's state survives a checkpoint: an episode that really succeeds freezes the DMP
+/// parameters (flag 1), the snapshot carries them, and a fresh environment restored from it
+/// (directly and through a SAC checkpoint) has the same flag, counter and parameters.
+#[test]
+fn algorithm_1_state_survives_a_checkpoint() {
+    use learner::insertion::build::resume_latest;
+    use learner::sac::Trainer;
+    let follower = |seed| {
+        let task = sim::load_task("l-a1").unwrap();
+        let sim = sim::Sim::new(&task, seed).unwrap();
+        PlanFollower {
+            expert: sim::expert::Expert::new(&sim).unwrap(),
+            sim,
+            plan: Vec::new(),
+            step: 0,
+        }
+    };
+    let mut env = env_with("l-a1", Box::new(follower(5)), 5);
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    env.reset(Some(5), &mut obs).unwrap();
+    let action = stiff_position_action(14);
+    while {
+        let t = env.step(&action, &mut obs).unwrap();
+        !(t.terminated || t.truncated)
+    } {}
+    assert_eq!(env.last_episode().unwrap().end, EpisodeEnd::Success);
+    assert!(
+        env.modular().is_frozen(),
+        "a success sets Algorithm 1's flag"
+    );
+    let before = env.modular().clone();
+
+    let snap = env.snapshot().expect("the insertion env has a snapshot");
+    let mut fresh = env_with("l-a1", Box::new(GoalAsSubgoal), 6);
+    assert!(!fresh.modular().is_frozen());
+    fresh.restore(&snap).unwrap();
+    assert_eq!(fresh.modular(), &before);
+    assert_eq!(fresh.episodes(), 1);
+    assert!(
+        fresh.step(&action, &mut obs).is_err(),
+        "a restored env is between episodes"
+    );
+    assert!(
+        fresh
+            .restore(&serde_json::json!({"format": "other"}))
+            .is_err(),
+        "a foreign snapshot is refused"
+    );
+
+    // Through a SAC checkpoint and the resume helper, then training goes on with a new episode.
+    let dir = tempfile::tempdir().unwrap();
+    let mut trainer = Trainer::new(env, &tiny_sac(), 5);
+    for _ in 0..3 {
+        trainer.step().unwrap();
+    }
+    let frozen = trainer.env.modular().clone();
+    assert!(frozen.is_frozen());
+    trainer.save_checkpoint(dir.path(), 2).unwrap();
+    let mut resumed = Trainer::new(env_with("l-a1", Box::new(follower(5)), 5), &tiny_sac(), 5);
+    assert!(resume_latest(&mut resumed, dir.path()).unwrap().is_some());
+    assert_eq!(resumed.env.modular(), &frozen);
+    assert_eq!(resumed.env.episodes(), trainer.env.episodes());
+    assert_eq!(resumed.counters.steps, 3);
+    resumed.step().unwrap();
+    assert_eq!(resumed.env.episodes(), trainer.env.episodes() + 1);
+}

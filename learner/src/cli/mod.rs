@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod eval;
 mod sac;
 mod skill;
 mod train;
@@ -25,6 +26,9 @@ pub enum Command {
     /// Learn a new insertion task on the embedded simulator (progress bar, run directory,
     /// checkpoints, learning curve).
     Train(train::TrainArgs),
+    /// Evaluate a training run's newest checkpoint with the paper's Table 1 protocol
+    /// (start-pose groups, deterministic policy); writes a Markdown table.
+    Eval(eval::EvalArgs),
     /// Soft Actor-Critic: validation experiments (Pendulum-v1) and the update benchmark.
     Sac(sac::SacArgs),
     /// Trajectory learning: fit DMPs to demonstrations, adapt them (ADMP), plot, benchmark.
@@ -37,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Doctor => doctor(),
         Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Sac(args) => sac::run(args),
         Command::Traj(args) => traj::run(args),
         Command::Skill(args) => skill::run(args),

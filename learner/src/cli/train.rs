@@ -1,13 +1,9 @@
 //! `learner train`: learn a new insertion task on the embedded simulator (controller law,
 //! supervisor and rapier simulation in-process, in lockstep).
 
-use crate::dmp::Variant;
-use crate::insertion::env::LocalInsertionEnv;
-use crate::insertion::il_agent::{AdmpAgent, DemoAgent, expert_demonstrations};
+use crate::insertion::build::{build_env, method_name, resume_latest};
 use crate::insertion::metrics;
-use crate::insertion::modular::ModularLearning;
 use crate::insertion::run::{RunDir, write_atomic};
-use crate::insertion::subgoal::{GoalAsSubgoal, SubgoalPolicy};
 use crate::sac::Trainer;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use anyhow::{Context, bail};
@@ -69,17 +65,6 @@ fn parse_method(s: &str) -> Result<Method, String> {
         .map_err(|_| format!("unknown method `{s}`; one of {}", all.join(", ")))
 }
 
-fn method_name(m: Method) -> &'static str {
-    match m {
-        Method::Admp => "admp",
-        Method::Demo => "demo",
-        Method::None => "none",
-        Method::CouplingOnly => "coupling-only",
-        Method::OmegaOnly => "omega-only",
-        Method::Vanilla => "vanilla",
-    }
-}
-
 fn load_or_default<T>(explicit: Option<&Path>, default_path: &str) -> anyhow::Result<T>
 where
     T: serde::de::DeserializeOwned + shared::config::Validate + Default,
@@ -88,42 +73,6 @@ where
         Some(p) => Ok(shared::config::load(p)?),
         None if Path::new(default_path).exists() => Ok(shared::config::load(default_path)?),
         None => Ok(T::default()),
-    }
-}
-
-/// Builds the IL agent of `method` for `task`, from `base`'s demonstrations (ADMP variants) or
-/// the task's own (DEMO), demonstrated by the simulator's scripted expert.
-fn subgoal_policy(
-    cfg: &LearnerConfig,
-    task: &shared::config::TaskConfig,
-) -> anyhow::Result<Box<dyn SubgoalPolicy + Send>> {
-    let k = cfg.demonstrations as usize;
-    match cfg.method {
-        Method::None => Ok(Box::new(GoalAsSubgoal)),
-        Method::Demo => {
-            let demos = expert_demonstrations(task, k, cfg.seed)?;
-            Ok(Box::new(DemoAgent::new(&demos, &cfg.hgcil, cfg.seed)?))
-        }
-        method => {
-            let variant = Variant::from_method(method)
-                .with_context(|| format!("method {} has no DMP variant", method_name(method)))?;
-            let base_name = cfg
-                .base_task
-                .clone()
-                .or_else(|| task.base_task.clone())
-                .unwrap_or_else(|| task.name.clone());
-            let base = sim::load_task(&base_name)?;
-            let demos = expert_demonstrations(&base, k, cfg.seed)?;
-            eprintln!(
-                "IL agent: {} demonstrations of {} -> ADMP ({}) + HGCIL",
-                demos.len(),
-                base.name,
-                variant.label()
-            );
-            Ok(Box::new(AdmpAgent::new(
-                &demos, variant, &cfg.dmp, &cfg.hgcil, cfg.seed,
-            )?))
-        }
     }
 }
 
@@ -147,8 +96,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     tune_allocator();
     tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
 
-    let task = sim::load_task(&cfg.task)?;
-    let subgoals = subgoal_policy(&cfg, &task)?;
+    let env = build_env(&cfg, &controller_cfg)?;
+    let task = env.task().clone();
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
             "runs/{}-{}-s{}",
@@ -157,19 +106,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             cfg.seed
         ))
     });
-    let env = LocalInsertionEnv::new(
-        task.clone(),
-        &controller_cfg,
-        cfg.reward.clone(),
-        ModularLearning::new(&cfg.modular),
-        subgoals,
-        cfg.seed,
-    )?;
     let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
     let ckpt_root = out.join("checkpoints");
     let mut resumed_from = None;
     if args.resume {
-        resumed_from = trainer.resume_latest(&ckpt_root)?;
+        resumed_from = resume_latest(&mut trainer, &ckpt_root)?;
         if resumed_from.is_none() {
             eprintln!(
                 "no checkpoint under {}: starting fresh",

@@ -77,7 +77,12 @@ pub struct LocalInsertionEnv {
     last_terms: Option<RewardTerms>,
     last_summary: Option<EpisodeSummary>,
     last_obs: shared::messages::Observation,
+    /// Evaluation mode: episodes do not update Algorithm 1's state.
+    evaluation: bool,
 }
+
+/// Format tag of [`LocalInsertionEnv`]'s snapshot.
+const SNAPSHOT_FORMAT: &str = "local-insertion-env/1";
 
 impl LocalInsertionEnv {
     pub fn new(
@@ -121,6 +126,7 @@ impl LocalInsertionEnv {
             last_terms: None,
             last_summary: None,
             last_obs: shared::messages::Observation::zeroed(),
+            evaluation: false,
         })
     }
 
@@ -139,6 +145,25 @@ impl LocalInsertionEnv {
 
     pub fn last_reward_terms(&self) -> Option<&RewardTerms> {
         self.last_terms.as_ref()
+    }
+
+    /// Episodes started so far (the controller's episode id of the current one).
+    pub fn episodes(&self) -> u64 {
+        self.episode
+    }
+
+    /// Evaluation mode (`learner eval`): while on, finished episodes leave Algorithm 1's flag,
+    /// counter and frozen parameters as they are, so every trial uses the same DMP parameters
+    /// (the frozen ones if set, else the first action's).
+    pub fn set_evaluation(&mut self, on: bool) {
+        self.evaluation = on;
+    }
+
+    /// Replaces the start-pose distribution. It takes effect at the next seeded `reset`, which
+    /// builds a fresh simulator from the task (an unseeded reset keeps the current simulator
+    /// and its distribution).
+    pub fn set_start_distribution(&mut self, start: shared::config::StartDistribution) {
+        self.task.start = start;
     }
 
     pub fn sim(&self) -> &sim::Sim {
@@ -307,8 +332,10 @@ impl Environment for LocalInsertionEnv {
         if let Some(end) = end {
             self.running = false;
             self.controller.stop_episode();
-            self.modular
-                .end_episode(end == EpisodeEnd::Success, &self.dmp_params);
+            if !self.evaluation {
+                self.modular
+                    .end_episode(end == EpisodeEnd::Success, &self.dmp_params);
+            }
             self.last_summary = Some(EpisodeSummary {
                 end,
                 steps: self.step,
@@ -325,5 +352,53 @@ impl Environment for LocalInsertionEnv {
             terminated: matches!(end, Some(EpisodeEnd::Success | EpisodeEnd::Collision)),
             truncated: end == Some(EpisodeEnd::TimeLimit),
         })
+    }
+
+    /// Algorithm 1's state (flag, failure counter, frozen DMP parameters, releases) and the
+    /// episode counter, as JSON. The simulator's mid-episode state is not part of it: after a
+    /// restore the environment is between episodes, and a resumed run starts a new episode
+    /// (use [`crate::insertion::build::resume_latest`], which makes the trainer reset). The IL
+    /// agent's fine-tuned skill policy is not saved either: it is re-fine-tuned on the adapted
+    /// profile at the next episode start, warm-started from the base-task policy.
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        Some(serde_json::json!({
+            "format": SNAPSHOT_FORMAT,
+            "episode": self.episode,
+            "modular": serde_json::to_value(&self.modular).ok()?,
+        }))
+    }
+
+    /// Restores [`Environment::snapshot`]'s state. Algorithm 1's settings (kappa, end-to-end)
+    /// stay this run's configured ones; only its state comes from the snapshot.
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        let bad = |why: String| EnvError::Backend(format!("insertion env snapshot: {why}"));
+        let format = state.get("format").and_then(|f| f.as_str());
+        if format != Some(SNAPSHOT_FORMAT) {
+            return Err(bad(format!(
+                "format {format:?}, this build reads {SNAPSHOT_FORMAT}"
+            )));
+        }
+        let episode = state
+            .get("episode")
+            .and_then(|e| e.as_u64())
+            .ok_or_else(|| bad("`episode` missing or not an unsigned integer".into()))?;
+        let mut modular = state
+            .get("modular")
+            .cloned()
+            .ok_or_else(|| bad("`modular` missing".into()))?;
+        let mine = serde_json::to_value(&self.modular).map_err(|e| bad(e.to_string()))?;
+        for setting in ["kappa", "end_to_end"] {
+            if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
+                m.insert(setting.to_owned(), v.clone());
+            }
+        }
+        let modular: ModularLearning =
+            serde_json::from_value(modular).map_err(|e| bad(format!("`modular`: {e}")))?;
+        self.modular = modular;
+        self.episode = episode;
+        self.running = false;
+        self.step = 0;
+        self.last_summary = None;
+        Ok(())
     }
 }

@@ -11,10 +11,11 @@
 //! term lies in [0, w] and is largest at zero error. Errors beyond the maxima all score 0, so the
 //! shaping cannot outweigh the success bonus.
 //!
-//! One addition to eq. 7: a constant `step_penalty` is subtracted every step (default
-//! w1 + w2, so the per-step reward lies in [-(w1 + w2), 0] plus gamma). With non-negative
-//! shaping alone, hovering near the goal for a whole 300-step episode earns more than
-//! finishing; the penalty plays the role of the -1 per step in Beltran-Hernandez's reward.
+//! One addition to eq. 7: a constant `step_penalty` c is subtracted every step, so a step is worth
+//! [-c, w1 + w2 - c] plus gamma. With eq. 7's non-negative shaping alone and gamma = 0.99,
+//! hovering next to the hole (up to 100 (w1 + w2) = 135 discounted) out-earns finishing (+100);
+//! with too large a penalty, crashing early (-50) out-earns hovering far away. The default
+//! c = 0.45 orders them: success > hovering near > hovering far > collision.
 
 use shared::config::RewardConfig;
 
@@ -112,10 +113,23 @@ mod tests {
     }
 
     #[test]
-    fn unfinished_steps_never_pay() {
+    fn default_penalty_orders_success_hovering_and_collision() {
         let c = RewardConfig::default();
+        let gamma = shared::config::SacConfig::default().gamma;
+        let horizon = 1.0 / (1.0 - gamma);
         let best = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running).total();
-        assert!(best <= 1e-12, "a perfect unfinished step earns {best}");
+        let worst = reward(&c, &c.pose_max, &c.force_max, Outcome::Running).total();
+        assert!(
+            best * horizon < c.success_reward,
+            "hovering at the goal pays {}",
+            best * horizon
+        );
+        assert!(
+            worst * horizon > c.collision_reward,
+            "crashing beats hovering: {}",
+            worst * horizon
+        );
+        assert!(best > 0.0 && worst < 0.0);
     }
 
     #[test]

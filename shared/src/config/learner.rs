@@ -143,10 +143,12 @@ pub struct RewardConfig {
     pub success_reward: f64,
     /// gamma on excessive force.
     pub collision_reward: f64,
-    /// Subtracted every step. Eq. 7's shaping terms are non-negative, so without a cost per step
-    /// an agent that hovers near the goal for the whole episode out-earns one that finishes
-    /// (300 steps x 1.35 > +100): the default, w1 + w2, makes every unfinished step cost, as
-    /// the -1 per step of Beltran-Hernandez's reward does.
+    /// Subtracted every step (our addition to eq. 7). The shaping terms lie in [0, w1 + w2], so
+    /// with gamma = 0.99 (an effective horizon of 100 steps) hovering next to the hole is worth
+    /// up to 100 (w1 + w2) = 135, more than the +100 of finishing. A penalty c makes a step worth
+    /// [-c, w1 + w2 - c]; the default 0.45 keeps hovering anywhere below the success bonus
+    /// (100 x 0.9 < 100) and above a collision (100 x -0.45 > -50), so the agent neither loiters
+    /// nor prefers to crash (docs/learning.md).
     pub step_penalty: f64,
 }
 
@@ -245,7 +247,7 @@ impl Default for RewardConfig {
             l12_alpha: 1e-5,
             success_reward: 100.0,
             collision_reward: -50.0,
-            step_penalty: 1.35,
+            step_penalty: 0.45,
         }
     }
 }

@@ -1,0 +1,38 @@
+//! `learner eval`: the paper's Table 1 protocol on a training run's newest checkpoint.
+
+use crate::insertion::eval::evaluate_run;
+use crate::insertion::run::write_atomic;
+use crate::sac::train::{default_threads, tune_allocator};
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Run directory written by `learner train` (config.toml, controller.toml, checkpoints/).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Deterministic-policy trials per start-pose group (paper: 20).
+    #[arg(long, default_value_t = 20)]
+    pub episodes_per_group: u32,
+    /// Seed of the trials' start poses (trial k of group g uses seed + g * trials + k).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub seed: u64,
+    /// Markdown output; default `<run>/eval.md`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// libtorch threads (default: the cores minus the current load average, at least 1).
+    #[arg(long)]
+    pub threads: Option<i32>,
+}
+
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    tune_allocator();
+    tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
+    let report = evaluate_run(&args.run, args.episodes_per_group, args.seed)?;
+    let md = report.markdown();
+    let out = args.out.unwrap_or_else(|| args.run.join("eval.md"));
+    write_atomic(&out, md.as_bytes())?;
+    print!("{md}");
+    println!("\nwritten to {}", out.display());
+    Ok(())
+}

@@ -1,0 +1,319 @@
+//! The evaluation protocol of the paper's Table 1: the trained policy, deterministic
+//! (tanh(mu)), is run from start poses in four groups that partition the task's start
+//! distribution (near / far x small / large pitch), `trials` episodes each, and each group
+//! reports its success rate and the average number of steps of its successful trials.
+//!
+//! Groups split the task's distance range at 30 mm and its pitch range at 20 deg (the paper's
+//! boundaries: 15-30 / 30-45 mm x 10-20 / 20-30 deg), clipped to the task's configured ranges;
+//! where a paper boundary does not lie strictly inside the task's range (l-a4 starts at 30 mm),
+//! the range is split at its midpoint instead, so every group is a non-empty interval. Poses are
+//! drawn by the simulator's own sampler ([`sim::Sim::sample_start_pose`]) with the task's start
+//! distribution narrowed to the group, so the approach cone and the fixture-clearance redraws
+//! are those of training.
+//!
+//! Trial `k` of group `g` (both from 0) resets the environment with seed
+//! `seed + g * trials + k`: a fresh simulator, so every trial is reproducible on its own.
+//! During evaluation Algorithm 1's state is not updated: the DMP parameters are the frozen ones
+//! if the checkpoint has them, else the deterministic action's at each trial's first step.
+
+use super::build::{build_env, method_name};
+use super::env::{EpisodeEnd, LocalInsertionEnv};
+use super::modular::DMP_PARAMS;
+use crate::env::Environment;
+use crate::sac::{Sac, Trainer, checkpoint};
+use anyhow::Context;
+use shared::config::{ControllerConfig, LearnerConfig, StartDistribution};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The paper's distance boundary between near and far starts, m.
+pub const PAPER_DISTANCE_SPLIT_M: f64 = 0.030;
+/// The paper's pitch boundary between small and large pitch, deg.
+pub const PAPER_PITCH_SPLIT_DEG: f64 = 20.0;
+
+/// One start-pose group: a sub-box of the task's start distribution.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StartGroup {
+    /// Distance from the target, m: `[min, max]`.
+    pub distance_m: [f64; 2],
+    /// Pitch relative to the target orientation, deg: `[min, max]`.
+    pub pitch_deg: [f64; 2],
+}
+
+impl StartGroup {
+    /// The task's distribution narrowed to this group (approach direction and cone unchanged).
+    pub fn restrict(&self, start: &StartDistribution) -> StartDistribution {
+        StartDistribution {
+            distance_min: self.distance_m[0],
+            distance_max: self.distance_m[1],
+            pitch_min_deg: self.pitch_deg[0],
+            pitch_max_deg: self.pitch_deg[1],
+            ..start.clone()
+        }
+    }
+}
+
+fn split(lo: f64, hi: f64, paper: f64) -> f64 {
+    if lo < paper && paper < hi {
+        paper
+    } else {
+        0.5 * (lo + hi)
+    }
+}
+
+/// The four groups partitioning `start`: (near, small pitch), (near, large pitch),
+/// (far, small pitch), (far, large pitch).
+pub fn start_groups(start: &StartDistribution) -> Vec<StartGroup> {
+    let (d0, d1) = (start.distance_min, start.distance_max);
+    let (p0, p1) = (start.pitch_min_deg, start.pitch_max_deg);
+    let ds = split(d0, d1, PAPER_DISTANCE_SPLIT_M);
+    let ps = split(p0, p1, PAPER_PITCH_SPLIT_DEG);
+    let mut groups = Vec::with_capacity(4);
+    for distance_m in [[d0, ds], [ds, d1]] {
+        for pitch_deg in [[p0, ps], [ps, p1]] {
+            groups.push(StartGroup {
+                distance_m,
+                pitch_deg,
+            });
+        }
+    }
+    groups
+}
+
+/// What one group's trials gave.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GroupResult {
+    pub group: StartGroup,
+    pub trials: u32,
+    pub successes: u32,
+    pub collisions: u32,
+    /// Mean episode length (RL steps, 20 Hz) of the successful trials; `None` if none succeeded.
+    pub mean_success_steps: Option<f64>,
+}
+
+impl GroupResult {
+    /// Successes / trials, in [0, 1].
+    pub fn success_rate(&self) -> f64 {
+        f64::from(self.successes) / f64::from(self.trials.max(1))
+    }
+}
+
+/// Runs the protocol with `agent` (deterministic) on `env`: `trials` episodes per group of
+/// [`start_groups`] of the env's task. The env's start distribution and evaluation mode are
+/// restored afterwards.
+pub fn evaluate_groups(
+    agent: &mut Sac,
+    env: &mut LocalInsertionEnv,
+    trials: u32,
+    seed: u64,
+) -> anyhow::Result<Vec<GroupResult>> {
+    let original = env.task().start.clone();
+    let o = env.observation_spec().dim();
+    let a = env.action_spec().dim();
+    let (mut obs, mut action, mut env_action) = (vec![0.0; o], vec![0.0; a], vec![0.0; a]);
+    env.set_evaluation(true);
+    let mut results = Vec::new();
+    let outcome = (|| -> anyhow::Result<()> {
+        for (g, group) in start_groups(&original).into_iter().enumerate() {
+            env.set_start_distribution(group.restrict(&original));
+            let (mut successes, mut collisions, mut steps) = (0u32, 0u32, 0u64);
+            for k in 0..trials {
+                let trial_seed = seed.wrapping_add(g as u64 * u64::from(trials) + u64::from(k));
+                env.reset(Some(trial_seed), &mut obs)
+                    .with_context(|| format!("group {} trial {k}: reset", g + 1))?;
+                loop {
+                    agent.act(&obs, true, &mut action);
+                    env.action_spec().unscale(&action, &mut env_action);
+                    let t = env
+                        .step(&env_action, &mut obs)
+                        .with_context(|| format!("group {} trial {k}: step", g + 1))?;
+                    if t.terminated || t.truncated {
+                        break;
+                    }
+                }
+                let summary = env
+                    .last_episode()
+                    .context("episode ended without a summary")?;
+                match summary.end {
+                    EpisodeEnd::Success => {
+                        successes += 1;
+                        steps += u64::from(summary.steps);
+                    }
+                    EpisodeEnd::Collision => collisions += 1,
+                    EpisodeEnd::TimeLimit => {}
+                }
+            }
+            results.push(GroupResult {
+                group,
+                trials,
+                successes,
+                collisions,
+                mean_success_steps: (successes > 0).then(|| steps as f64 / f64::from(successes)),
+            });
+        }
+        Ok(())
+    })();
+    env.set_start_distribution(original);
+    env.set_evaluation(false);
+    outcome?;
+    Ok(results)
+}
+
+/// Where the evaluated DMP parameters came from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum DmpSource {
+    /// The method adapts no DMP (`none`, `demo`, `vanilla`).
+    NotUsed,
+    /// Algorithm 1's frozen parameters from the checkpoint.
+    Frozen([f64; DMP_PARAMS]),
+    /// The deterministic action's DMP dimensions at each trial's first step.
+    DeterministicAction,
+}
+
+/// An evaluated run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalReport {
+    pub task: String,
+    pub method: String,
+    pub seed: u64,
+    pub checkpoint: PathBuf,
+    /// Training steps of the checkpoint.
+    pub checkpoint_steps: u64,
+    pub trials_per_group: u32,
+    pub eval_seed: u64,
+    pub dmp: DmpSource,
+    pub groups: Vec<GroupResult>,
+}
+
+impl EvalReport {
+    /// The report as a Markdown section: a header line, the protocol, and one table row per group
+    /// plus the total.
+    pub fn markdown(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "# Evaluation: {} / {} / seed {}\n",
+            self.task, self.method, self.seed
+        );
+        let dmp = match &self.dmp {
+            DmpSource::NotUsed => "not used by this method".to_owned(),
+            DmpSource::Frozen(p) => format!(
+                "frozen by Algorithm 1 [{}]",
+                p.iter()
+                    .map(|v| format!("{v:.3}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            DmpSource::DeterministicAction => "the deterministic action's".to_owned(),
+        };
+        let _ = writeln!(
+            s,
+            "Checkpoint `{}` ({} training steps); deterministic policy, {} trials per start-pose \
+             group, seed {}; DMP parameters: {dmp}.\n",
+            self.checkpoint.display(),
+            self.checkpoint_steps,
+            self.trials_per_group,
+            self.eval_seed
+        );
+        s.push_str(
+            "| group | distance (mm) | pitch (deg) | trials | success rate | avg steps (successes) | collisions |\n",
+        );
+        s.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
+        let steps = |m: Option<f64>| m.map_or("-".to_owned(), |v| format!("{v:.1}"));
+        for (i, r) in self.groups.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "| {} | {:.0}-{:.0} | {:.0}-{:.0} | {} | {:.2} | {} | {} |",
+                i + 1,
+                r.group.distance_m[0] * 1e3,
+                r.group.distance_m[1] * 1e3,
+                r.group.pitch_deg[0],
+                r.group.pitch_deg[1],
+                r.trials,
+                r.success_rate(),
+                steps(r.mean_success_steps),
+                r.collisions
+            );
+        }
+        let trials: u32 = self.groups.iter().map(|r| r.trials).sum();
+        let successes: u32 = self.groups.iter().map(|r| r.successes).sum();
+        let collisions: u32 = self.groups.iter().map(|r| r.collisions).sum();
+        let step_sum: f64 = self
+            .groups
+            .iter()
+            .filter_map(|r| r.mean_success_steps.map(|m| m * f64::from(r.successes)))
+            .sum();
+        let _ = writeln!(
+            s,
+            "| all | | | {trials} | {:.2} | {} | {collisions} |",
+            f64::from(successes) / f64::from(trials.max(1)),
+            steps((successes > 0).then(|| step_sum / f64::from(successes)))
+        );
+        s
+    }
+}
+
+/// Evaluates the newest checkpoint of the run directory `run`: reads its resolved
+/// `config.toml` and `controller.toml`, rebuilds the environment and IL agent with
+/// [`build_env`], loads the checkpoint (which restores Algorithm 1's state) and runs
+/// [`evaluate_groups`].
+pub fn evaluate_run(run: &Path, trials: u32, seed: u64) -> anyhow::Result<EvalReport> {
+    anyhow::ensure!(trials > 0, "trials per group must be at least 1");
+    let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
+    let controller_cfg: ControllerConfig = shared::config::load(run.join("controller.toml"))?;
+    let root = run.join("checkpoints");
+    let dir = checkpoint::latest(&root)?
+        .with_context(|| format!("no checkpoint under {}", root.display()))?;
+    let env = build_env(&cfg, &controller_cfg)?;
+    let uses_dmp = env.action_spec().dim() > shared::messages::CONTROLLER_ACTION_DIM;
+    let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
+    trainer
+        .load_checkpoint(&dir)
+        .with_context(|| format!("loading {}", dir.display()))?;
+    let modular = trainer.env.modular();
+    let dmp = if !uses_dmp {
+        DmpSource::NotUsed
+    } else if modular.is_frozen() {
+        DmpSource::Frozen(modular.episode_params(&[0.0; DMP_PARAMS]))
+    } else {
+        DmpSource::DeterministicAction
+    };
+    let groups = evaluate_groups(&mut trainer.agent, &mut trainer.env, trials, seed)?;
+    Ok(EvalReport {
+        task: cfg.task.clone(),
+        method: method_name(cfg.method).to_owned(),
+        seed: cfg.seed,
+        checkpoint: dir,
+        checkpoint_steps: trainer.counters.steps,
+        trials_per_group: trials,
+        eval_seed: seed,
+        dmp,
+        groups,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_partition_the_start_distribution() {
+        let paper = StartDistribution::default(); // 15-45 mm, 10-30 deg
+        let g = start_groups(&paper);
+        assert_eq!(g.len(), 4);
+        assert_eq!(g[0].distance_m, [0.015, 0.030]);
+        assert_eq!(g[3].distance_m, [0.030, 0.045]);
+        assert_eq!(g[0].pitch_deg, [10.0, 20.0]);
+        assert_eq!(g[1].pitch_deg, [20.0, 30.0]);
+        // l-a4 starts at 30 mm: the paper's boundary is not inside, split at the midpoint.
+        let a4 = StartDistribution {
+            distance_min: 0.030,
+            ..paper
+        };
+        let g = start_groups(&a4);
+        assert!((g[0].distance_m[1] - 0.0375).abs() < 1e-12);
+        for x in &g {
+            assert!(x.distance_m[0] < x.distance_m[1] && x.pitch_deg[0] < x.pitch_deg[1]);
+        }
+    }
+}
