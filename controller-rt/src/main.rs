@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! controller-rt --config configs/controller.toml [--instance NAME] [--task NAME] [--seed N]
+//! controller-rt --config configs/controller.toml dashboard <command words...>
 //! ```
 //!
 //! The control thread runs the loop of `controller_rt::daemon`; this main thread handles
@@ -37,6 +38,33 @@ struct Args {
     /// Override the simulator seed of the config.
     #[arg(long)]
     seed: Option<u64>,
+    #[command(subcommand)]
+    command: Option<Cmd>,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Cmd {
+    /// Send one command to the UR3e dashboard server ([ur3e] host and dashboard_port of the
+    /// config) and print its reply, e.g. `dashboard unlock protective stop`, `dashboard
+    /// programState`, `dashboard power on`, `dashboard brake release`, `dashboard close safety
+    /// popup`, `dashboard robotmode`, `dashboard safetystatus`.
+    Dashboard {
+        /// The command words.
+        #[arg(required = true, num_args = 1..)]
+        words: Vec<String>,
+    },
+}
+
+fn dashboard(cfg: &ControllerConfig, words: &[String]) -> anyhow::Result<()> {
+    let addr = controller_rt::ur3e::script::resolve(&cfg.ur3e.host, cfg.ur3e.dashboard_port)
+        .with_context(|| format!("resolving {}", cfg.ur3e.host))?;
+    let mut d = controller_rt::ur3e::Dashboard::connect(addr, Duration::from_secs(2))
+        .with_context(|| format!("connecting to the dashboard server at {addr}"))?;
+    let reply = d
+        .command(&words.join(" "))
+        .with_context(|| format!("dashboard server at {addr}"))?;
+    println!("{reply}");
+    Ok(())
 }
 
 static SIGNALLED: AtomicBool = AtomicBool::new(false);
@@ -95,10 +123,10 @@ fn run() -> anyhow::Result<()> {
     // are what we want, so only errors are shown unless IOX2_LOG_LEVEL asks for more.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let mut cfg: ControllerConfig = shared::config::load(&args.config)?;
-    if let Some(i) = args.instance {
+    if let Some(i) = args.instance.clone() {
         cfg.instance = i;
     }
-    if let Some(t) = args.task {
+    if let Some(t) = args.task.clone() {
         cfg.task = t;
     }
     if let Some(s) = args.seed {
@@ -109,6 +137,9 @@ fn run() -> anyhow::Result<()> {
     shared::config::Validate::validate(&cfg, &mut v);
     if let Some((field, msg)) = v.into_problems().into_iter().next() {
         anyhow::bail!("command-line override: field `{field}`: {msg}");
+    }
+    if let Some(Cmd::Dashboard { words }) = &args.command {
+        return dashboard(&cfg, words);
     }
     install_signal_handlers()?;
 

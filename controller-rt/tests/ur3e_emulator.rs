@@ -35,6 +35,9 @@ fn ur_config(emu: &Emulator) -> Ur3eConfig {
         dashboard_port: emu.dashboard_addr().port(),
         reconnect_attempts: 5,
         reconnect_delay_s: 0.2,
+        // The in-process emulator catches up late ticks in a burst: on a loaded test host a
+        // stall of the test process would fire the program's 0.1 s default watchdog.
+        watchdog_s: 0.5,
         ..Ur3eConfig::default()
     }
 }
@@ -174,4 +177,31 @@ fn lost_connection_faults_and_reset_reconnects_to_a_restarted_emulator() {
     steps(&mut c, &mut robot, &here, 4);
     assert_eq!(c.state(), SupervisorState::Running);
     drop(emu);
+}
+
+#[test]
+fn dashboard_subcommand_prints_the_reply() {
+    let emu = emulator((0, 0, 0));
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("controller.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[ur3e]\nhost = \"127.0.0.1\"\ndashboard_port = {}\n",
+            emu.dashboard_addr().port()
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_controller-rt"))
+        .arg("--config")
+        .arg(&cfg)
+        .args(["dashboard", "robotmode"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("RUNNING"));
 }

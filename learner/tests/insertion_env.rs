@@ -221,3 +221,39 @@ fn algorithm_1_state_survives_a_checkpoint() {
     resumed.step().unwrap();
     assert_eq!(resumed.env.episodes(), trainer.env.episodes() + 1);
 }
+
+/// A resumed run keeps its own Algorithm 1 settings (kappa, end-to-end); only the state (flag,
+/// counter, frozen parameters) comes from the snapshot.
+#[test]
+fn restore_keeps_the_configured_kappa() {
+    let with = |modular: ModularLearning| {
+        LocalInsertionEnv::new(
+            sim::load_task("l-a1").unwrap(),
+            &ControllerConfig::default(),
+            RewardConfig::default(),
+            modular,
+            Box::new(GoalAsSubgoal),
+            1,
+        )
+        .unwrap()
+    };
+    let params: [f64; DMP_PARAMS] = std::array::from_fn(|i| 0.1 * i as f64 - 0.5);
+    let driven = |kappa| {
+        let mut m = ModularLearning::new(&ModularConfig {
+            kappa,
+            end_to_end: false,
+        });
+        m.end_episode(true, &params);
+        m.end_episode(false, &params);
+        m
+    };
+    let snap = with(driven(2)).snapshot().unwrap();
+    let mut env = with(ModularLearning::new(&ModularConfig {
+        kappa: 5,
+        end_to_end: false,
+    }));
+    env.restore(&snap).unwrap();
+    assert_eq!(env.modular(), &driven(5));
+    assert_eq!(env.modular().consecutive_failures(), 1);
+    assert_eq!(env.modular().episode_params(&[0.0; DMP_PARAMS]), params);
+}

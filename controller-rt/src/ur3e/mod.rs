@@ -237,6 +237,9 @@ impl Robot for Ur3eRobot {
 
     fn wait_for_cycle(&mut self) -> Result<(), RobotError> {
         let Some(c) = self.client.as_mut() else {
+            // One period per call, so a loop that keeps ticking while disconnected (the
+            // daemon, serving commands until a reset) does not spin a CPU.
+            std::thread::sleep(Duration::from_secs_f64(shared::CONTROL_PERIOD_S));
             return Err(RobotError::ConnectionLost(
                 "not connected (reset to reconnect)".into(),
             ));

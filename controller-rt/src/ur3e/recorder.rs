@@ -5,7 +5,6 @@
 
 use super::rtde_client::{RtdeClient, RtdeClientError};
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// The CSV header.
@@ -16,18 +15,18 @@ actual_TCP_pose_3,actual_TCP_pose_4,actual_TCP_pose_5";
 pub type Sample = (f64, [f64; 6]);
 
 /// Records from the RTDE interface at `addr` (receive-only: no input registers are taken) until
-/// `stop` is set or `seconds` have passed. Samples whose controller time does not increase are
+/// `stop()` returns true or `seconds` have passed. Samples whose controller time does not increase are
 /// dropped (the layout needs strictly increasing time).
 pub fn record(
     addr: SocketAddr,
     seconds: Option<f64>,
-    stop: &AtomicBool,
+    stop: impl Fn() -> bool,
 ) -> Result<Vec<Sample>, RtdeClientError> {
     let mut c = RtdeClient::connect_receive_only(addr, Duration::from_secs(1))?;
     let t0 = Instant::now();
     let limit = seconds.map(Duration::from_secs_f64);
     let mut out: Vec<Sample> = Vec::with_capacity(500 * 60);
-    while !stop.load(Ordering::Relaxed) && limit.is_none_or(|l| t0.elapsed() < l) {
+    while !stop() && limit.is_none_or(|l| t0.elapsed() < l) {
         let s = c.next_state()?;
         if out.last().is_none_or(|(t, _)| s.timestamp > *t) {
             out.push((s.timestamp, s.tcp_pose));

@@ -105,6 +105,9 @@ pub struct RtdeClient {
     idx: Indices,
     /// Set while [`Self::drain_backlog`] reads without blocking.
     nonblocking: bool,
+    /// [`Self::next_state`] skips to the latest buffered package (the controller) or returns
+    /// every package in turn (a recorder).
+    keep_latest: bool,
     /// URControl version (major, minor, bugfix, build).
     pub version: (u32, u32, u32, u32),
     /// The latest data package.
@@ -115,6 +118,26 @@ impl RtdeClient {
     /// Connects to `addr` and runs the whole handshake; `timeout` bounds the connect, every
     /// reply and, afterwards, the wait for each data package.
     pub fn connect(addr: SocketAddr, timeout: Duration) -> Result<RtdeClient, RtdeClientError> {
+        Self::connect_with(addr, timeout, true)
+    }
+
+    /// Like [`Self::connect`] but registers no input recipe (a recorder, which must not take
+    /// the registers from a controller that owns them), and decodes every package instead of
+    /// skipping to the latest.
+    pub fn connect_receive_only(
+        addr: SocketAddr,
+        timeout: Duration,
+    ) -> Result<RtdeClient, RtdeClientError> {
+        let mut c = Self::connect_with(addr, timeout, false)?;
+        c.keep_latest = false;
+        Ok(c)
+    }
+
+    fn connect_with(
+        addr: SocketAddr,
+        timeout: Duration,
+        with_inputs: bool,
+    ) -> Result<RtdeClient, RtdeClientError> {
         let stream = TcpStream::connect_timeout(&addr, timeout)
             .map_err(|e| lost_io(&format!("connecting to {addr}"), e))?;
         stream
@@ -133,6 +156,7 @@ impl RtdeClient {
             inputs: Vec::new(),
             scratch: Vec::with_capacity(256),
             nonblocking: false,
+            keep_latest: true,
             idx: Indices {
                 timestamp: 0,
                 pose: 0,
@@ -149,7 +173,7 @@ impl RtdeClient {
             version: (0, 0, 0, 0),
             state: UrState::default(),
         };
-        c.handshake()?;
+        c.handshake(with_inputs)?;
         Ok(c)
     }
 
@@ -233,7 +257,7 @@ impl RtdeClient {
         }
     }
 
-    fn handshake(&mut self) -> Result<(), RtdeClientError> {
+    fn handshake(&mut self, with_inputs: bool) -> Result<(), RtdeClientError> {
         self.send(&Message::RequestProtocolVersion {
             version: PROTOCOL_VERSION,
         })?;
@@ -271,16 +295,21 @@ impl RtdeClient {
             )?,
             m => return Err(RtdeClientError::Protocol(format!("unexpected {m:?}"))),
         };
-        self.send(&Message::SetupInputs {
-            variables: INPUT_FIELDS,
-        })?;
-        let b = self.reply(PackageType::SetupInputs)?;
-        self.input = match decode(&frame(&b)?, Direction::FromController)? {
-            Message::SetupInputsReply { recipe_id, types } => {
-                Recipe::from_setup_reply(PackageType::SetupInputs, recipe_id, INPUT_FIELDS, types)?
-            }
-            m => return Err(RtdeClientError::Protocol(format!("unexpected {m:?}"))),
-        };
+        if with_inputs {
+            self.send(&Message::SetupInputs {
+                variables: INPUT_FIELDS,
+            })?;
+            let b = self.reply(PackageType::SetupInputs)?;
+            self.input = match decode(&frame(&b)?, Direction::FromController)? {
+                Message::SetupInputsReply { recipe_id, types } => Recipe::from_setup_reply(
+                    PackageType::SetupInputs,
+                    recipe_id,
+                    INPUT_FIELDS,
+                    types,
+                )?,
+                m => return Err(RtdeClientError::Protocol(format!("unexpected {m:?}"))),
+            };
+        }
         let find = |name: &str| {
             self.output
                 .index_of(name)
@@ -328,7 +357,7 @@ impl RtdeClient {
             }
         }
         // Packages already buffered behind this one are newer: the loop acts on the latest.
-        while self.start < self.end {
+        while self.keep_latest && self.start < self.end {
             match next_frame(&self.buf[self.start..self.end])? {
                 Some(_) => {
                     let (ty, at, len) = self.next_raw()?;
@@ -399,6 +428,11 @@ impl RtdeClient {
         mode: i32,
         kick: i32,
     ) -> Result<(), RtdeClientError> {
+        if self.input.is_empty() {
+            return Err(RtdeClientError::Protocol(
+                "this session registered no input recipe".into(),
+            ));
+        }
         for (slot, p) in self.inputs.iter_mut().zip(pose) {
             *slot = Value::Double(*p);
         }

@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod demo;
 mod eval;
 mod sac;
 mod skill;
@@ -35,6 +36,8 @@ pub enum Command {
     Traj(traj::TrajArgs),
     /// The HGCIL skill policy: train, evaluate closed loop, benchmark.
     Skill(skill::SkillArgs),
+    /// Demonstrations from a real UR3e (or ur-emulator): record hand-guided motion over RTDE.
+    Demo(demo::DemoArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -45,6 +48,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sac(args) => sac::run(args),
         Command::Traj(args) => traj::run(args),
         Command::Skill(args) => skill::run(args),
+        Command::Demo(args) => demo::run(args),
     }
 }
 
