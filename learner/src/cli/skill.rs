@@ -1,6 +1,5 @@
 //! `learner skill`: train and evaluate the HGCIL skill policy (and the BC baseline).
 
-use super::traj::dmp_config;
 use crate::demos::{self, synthetic};
 use crate::hgcil::{FollowOptions, PolicyKind, SkillPolicy, TrainOptions, follow};
 use anyhow::bail;
@@ -20,7 +19,7 @@ pub struct SkillArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum SkillCommand {
-    /// Train pi(p_l | p, p_h) on demonstrations (resampled to dmp.resample_len); writes
+    /// Train pi(p_l | p, p_h) on demonstrations (resampled to hgcil.profile_len); writes
     /// <out> (JSON metadata) and <out>.safetensors.
     Train(TrainArgs),
     /// Drive a point follower p <- p + k (p_l - p) from perturbed demonstration starts.
@@ -35,7 +34,7 @@ pub struct TrainArgs {
     pub demos: Vec<PathBuf>,
     #[arg(long)]
     pub out: PathBuf,
-    /// learner.toml ([dmp] resample_len and [hgcil]).
+    /// learner.toml ([hgcil], including profile_len).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Train the behaviour-cloning baseline pi(a | s) instead.
@@ -101,12 +100,11 @@ fn hgcil_config(path: Option<&std::path::Path>) -> anyhow::Result<HgcilConfig> {
 
 fn train(a: TrainArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
-    let dmp = dmp_config(a.config.as_deref())?;
     let cfg = hgcil_config(a.config.as_deref())?;
     let demos = demos::load_all(&a.demos)?;
     let trajs: Vec<Vec<Pose>> = demos
         .iter()
-        .map(|d| d.resampled(dmp.resample_len as usize))
+        .map(|d| d.resampled(cfg.profile_len as usize))
         .collect();
     let kind = if a.bc {
         PolicyKind::BehaviourCloning
@@ -197,12 +195,11 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
 
 fn bench(a: BenchArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
-    let dmp = dmp_config(a.config.as_deref())?;
     let cfg = hgcil_config(a.config.as_deref())?;
     let demos = synthetic::l_insertion_set(6, 1, &Default::default(), 125.0);
     let trajs: Vec<Vec<Pose>> = demos
         .iter()
-        .map(|d| d.resampled(dmp.resample_len as usize))
+        .map(|d| d.resampled(cfg.profile_len as usize))
         .collect();
     println!("torch threads: {}", tch::get_num_threads());
     let t = std::time::Instant::now();
