@@ -1,12 +1,13 @@
 //! `learner sac ...`: SAC experiments on the validation environment, and the update benchmark.
 
 use crate::env::{Environment, Pendulum};
+use crate::insertion::run::write_atomic;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use crate::sac::{ReplayBuffer, Sac, Trainer, evaluate, rng::Stream};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use shared::config::{LearnerConfig, SacConfig};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Debug, Args)]
@@ -117,13 +118,6 @@ pub fn run(args: SacArgs) -> anyhow::Result<()> {
 
 fn set_threads(threads: Option<i32>) {
     tch::set_num_threads(threads.unwrap_or_else(default_threads).max(1));
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
 }
 
 fn pendulum(args: PendulumArgs) -> anyhow::Result<()> {
