@@ -11,37 +11,12 @@ use controller_rt::ur3e::Ur3eRobot;
 use controller_rt::ur3e::rtde_client::RtdeClient;
 use shared::config::Ur3eConfig;
 use sim::emulator::{Emulator, EmulatorConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::io::Write;
 use std::net::TcpListener;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    // Only the measuring thread counts; `const` initialisation does not allocate.
-    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+mod common;
+use common::counting_alloc::{Counting, counted};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -76,23 +51,19 @@ fn steady_state_cycle_does_not_allocate() {
         cycle(&mut robot).unwrap();
     }
     let before = robot.ur_state().packages;
-    ALLOCS.store(0, Ordering::SeqCst);
-    COUNTING.with(|c| c.set(true));
-    let mut result = Ok(());
-    for _ in 0..250 {
-        result = cycle(&mut robot);
-        if result.is_err() {
-            break;
+    let (result, allocations) = counted(|| {
+        let mut result = Ok(());
+        for _ in 0..250 {
+            result = cycle(&mut robot);
+            if result.is_err() {
+                break;
+            }
         }
-    }
-    COUNTING.with(|c| c.set(false));
+        result
+    });
     result.unwrap();
     assert!(robot.ur_state().packages - before >= 250);
-    assert_eq!(
-        ALLOCS.load(Ordering::SeqCst),
-        0,
-        "allocations in 250 cycles"
-    );
+    assert_eq!(allocations, 0, "allocations in 250 cycles");
 }
 
 #[test]
