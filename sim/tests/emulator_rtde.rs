@@ -25,7 +25,40 @@ fn servo_program() -> String {
     text
 }
 
-fn start() -> Emulator {
+/// An emulator that holds the binary-wide lock while it runs: each emulator paces a 500 Hz
+/// thread, and several at once on a 2-core machine starve each other's stream (the rate test
+/// saw 474 packages/s with all tests in parallel).
+struct Serial {
+    emu: Emulator,
+    _turn: std::sync::MutexGuard<'static, ()>,
+}
+
+impl std::ops::Deref for Serial {
+    type Target = Emulator;
+    fn deref(&self) -> &Emulator {
+        &self.emu
+    }
+}
+
+impl std::ops::DerefMut for Serial {
+    fn deref_mut(&mut self) -> &mut Emulator {
+        &mut self.emu
+    }
+}
+
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn start() -> Serial {
+    let turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    Serial {
+        emu: start_unserialised(),
+        _turn: turn,
+    }
+}
+
+fn start_unserialised() -> Emulator {
     let task = sim::load_task("l-a1").unwrap();
     let config = EmulatorConfig {
         rtde_port: 0,
