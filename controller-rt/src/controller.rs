@@ -14,7 +14,7 @@
 //! [`Observation`].
 
 use crate::law::{ControlLaw, GainMap, Gains, LawInput};
-use crate::robot::{Robot, RobotError, RobotState};
+use crate::robot::{Pacing, Robot, RobotError, RobotState};
 use crate::supervisor::{ActionRejection, Supervisor, SupervisorCounters};
 use shared::Pose;
 use shared::config::ControllerConfig;
@@ -450,7 +450,8 @@ impl Controller {
         }
     }
 
-    /// Handles a command request (the daemon fills in the loop statistics).
+    /// Handles a command request (the daemon fills in the loop statistics). A lockstep
+    /// `StartEpisode` on a robot-paced backend (UR3e) is answered `InvalidArgument`.
     pub fn command(&mut self, req: &CommandRequest, robot: &mut dyn Robot) -> CommandResponse {
         let reply = if req.version != MESSAGE_VERSION {
             ReplyCode::InvalidArgument
@@ -460,6 +461,10 @@ impl Controller {
                 Ok(CommandKind::Status) => ReplyCode::Ok,
                 Ok(CommandKind::StartEpisode) => {
                     if req.lockstep > 1 {
+                        ReplyCode::InvalidArgument
+                    } else if req.lockstep == 1 && robot.pacing() == Pacing::Robot {
+                        // The robot's 500 Hz packets pace the loop: 25 ticks cannot run "at
+                        // once", and an arm cannot wait for a slow learner in mid-motion.
                         ReplyCode::InvalidArgument
                     } else {
                         self.start_episode(req.episode, req.lockstep == 1)
@@ -609,6 +614,43 @@ mod tests {
             target,
             "no tick passed: nothing to re-anchor"
         );
+    }
+
+    /// The servo double, but paced by its "robot" like a UR3e.
+    struct RobotPaced(FirstOrderServo);
+
+    impl Robot for RobotPaced {
+        fn pacing(&self) -> Pacing {
+            Pacing::Robot
+        }
+        fn wait_for_cycle(&mut self) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn read_state(&mut self) -> Result<RobotState, RobotError> {
+            self.0.read_state()
+        }
+        fn write_command(&mut self, target: &Pose) -> Result<(), RobotError> {
+            self.0.write_command(target)
+        }
+        fn zero_sensor(&mut self) -> Result<(), RobotError> {
+            self.0.zero_sensor()
+        }
+    }
+
+    #[test]
+    fn lockstep_start_is_refused_on_a_robot_paced_backend() {
+        let (mut c, servo) = setup(0.3);
+        let mut robot = RobotPaced(servo);
+        let mut req = CommandRequest::new(CommandKind::StartEpisode);
+        req.episode = 1;
+        req.lockstep = 1;
+        let r = c.command(&req, &mut robot);
+        assert_eq!(r.reply, ReplyCode::InvalidArgument.code());
+        assert!(!c.episode_active());
+        req.lockstep = 0;
+        let r = c.command(&req, &mut robot);
+        assert_eq!(r.reply, ReplyCode::Ok.code(), "real time is fine");
+        assert!(c.episode_active() && !c.lockstep());
     }
 
     #[test]

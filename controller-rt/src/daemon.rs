@@ -1,24 +1,38 @@
 //! The loop of the `controller-rt` daemon, top to bottom: one thread owns the robot, the
-//! controller and the iceoryx2 endpoint (its ports are `!Send`) and runs either
+//! controller and the iceoryx2 endpoint (its ports are `!Send`) and runs in one of three modes:
 //!
-//! - **real time** (no episode, or an episode started with `lockstep = 0`): sleep to the next
-//!   absolute deadline, serve commands, take actions, tick, publish the state every tick and the
-//!   observation (+ event) every 25 ticks; overruns skip whole periods; or
-//! - **lockstep** (an episode started with `lockstep = 1`): wait for an action event (1 ms
-//!   slices, serving commands in between), then run 25 ticks as fast as possible, publishing the
-//!   state every tick, then the observation (+ event). The robot does not advance between
-//!   actions; an action gap longer than `stale_action_ms` of wall-clock time is still a stale
-//!   hold (counted) so a dead learner is visible in the status.
+//! - **real time** (an episode started with `lockstep = 0`, any state of a robot-paced
+//!   backend, or a reset move in progress): sleep to the next absolute deadline, serve
+//!   commands, take actions, tick, publish the state every tick and the observation (+ event)
+//!   every 25 ticks; overruns skip whole periods;
+//! - **lockstep** (an episode started with `lockstep = 1`, host-paced backends only): wait for
+//!   an action event (1 ms slices, serving commands in between), then run 25 ticks as fast as
+//!   possible, publishing the state every tick, then the observation (+ event). The robot does
+//!   not advance between actions; an action gap longer than `stale_action_ms` of wall-clock
+//!   time is still a stale hold (counted) so a dead learner is visible in the status;
+//! - **idle, host-paced** (no episode on the simulator): serve commands and publish the state
+//!   every millisecond, but do not tick. Simulated time passes only inside episodes, so what a
+//!   lockstep learner sees does not depend on how long it took between episodes (a run through
+//!   the daemon is reproducible), and the first episode after start is bit-identical to the
+//!   learner's in-process environment with the same seed. Actions that arrive are dropped and
+//!   counted.
+//!
+//! Every `StartEpisode` that is answered `Ok` is followed, before the reply leaves, by the
+//! episode's first observation (action_seq 0, empty wrench history): a lockstep learner gets
+//! its initial state without a tick, as in-process. A lockstep `StartEpisode` on a robot-paced
+//! backend is answered `InvalidArgument` (and logged).
 //!
 //! The thread bumps a heartbeat every iteration; the daemon's main thread pings the systemd
 //! watchdog only while the heartbeat moves.
 
 use crate::controller::Controller;
-use crate::ipc::Endpoint;
+use crate::ipc::{DaemonInfo, Endpoint};
 use crate::robot::{Pacing, Robot};
 use crate::rt::{self, Pacer};
-use shared::config::ControllerConfig;
-use shared::messages::{CommandRequest, CommandResponse, FaultCode, LoopStats};
+use shared::config::{BackendKind, ControllerConfig};
+use shared::messages::{
+    CommandKind, CommandRequest, CommandResponse, FaultCode, LoopStats, ReplyCode, SupervisorState,
+};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -63,6 +77,35 @@ fn respond(
     r
 }
 
+/// Serves pending commands and info requests; a started episode's first observation is
+/// published before the reply (see the module docs).
+fn serve(
+    ep: &Endpoint,
+    info: &DaemonInfo,
+    c: &mut Controller,
+    robot: &mut dyn Robot,
+    pacer: &Pacer,
+    counters: &mut LoopCounters,
+) {
+    ep.serve_info(info);
+    ep.serve_commands(|req| {
+        let r = respond(c, robot, pacer, req);
+        let start = req.kind == CommandKind::StartEpisode.code();
+        if start && r.reply == ReplyCode::Ok.code() {
+            if !ep.publish_observation(&c.take_observation()) {
+                counters.publish_failures += 1;
+            }
+        } else if start && req.lockstep == 1 && !info.lockstep_capable() {
+            eprintln!(
+                "controller-rt: refused a lockstep episode: backend `{}` is paced by the robot's \
+                 500 Hz packets (start the episode in real time)",
+                info.backend()
+            );
+        }
+        r
+    });
+}
+
 /// Runs the control loop until `shared.shutdown` is set; on the way out the episode is stopped
 /// and the arm held (one last hold command is sent).
 pub fn run_loop(
@@ -81,19 +124,33 @@ pub fn run_loop(
     let ticks_per_obs = shared::TICKS_PER_ACTION as u64;
     let stale_ns = (cfg.safety.stale_action_ms * 1e6) as u64;
     let mut last_action_ns = rt::monotonic_ns();
-    let mut was_lockstep = false;
+    // The pacer's deadlines are stale after any stretch without wall-clock ticks.
+    let mut unpaced = false;
     let host_paced = robot.pacing() == Pacing::Host;
+    let backend = match cfg.backend {
+        BackendKind::Sim => "sim",
+        BackendKind::Ur3e => "ur3e",
+    };
+    let info = DaemonInfo::new(
+        backend,
+        !host_paced,
+        robot.task_name(),
+        if host_paced { cfg.seed } else { 0 },
+    );
     eprintln!(
-        "controller-rt: loop running (instance `{}`, period {} ms)",
+        "controller-rt: loop running (instance `{}`, backend {backend}{}, period {} ms)",
         cfg.instance,
+        info.task()
+            .map(|t| format!(", task {t}"))
+            .unwrap_or_default(),
         cfg.realtime.period_s * 1e3
     );
 
     while !shared.shutdown.load(Ordering::Relaxed) {
         shared.heartbeat.fetch_add(1, Ordering::Relaxed);
         if c.lockstep() {
-            was_lockstep = true;
-            ep.serve_commands(|req| respond(&mut c, robot, &pacer, req));
+            unpaced = true;
+            serve(&ep, &info, &mut c, robot, &pacer, &mut counters);
             if !c.lockstep() {
                 continue;
             }
@@ -139,10 +196,28 @@ pub fn run_loop(
                     counters.publish_failures += 1;
                 }
             }
+        } else if host_paced && !c.episode_active() && c.state() != SupervisorState::Resetting {
+            unpaced = true;
+            serve(&ep, &info, &mut c, robot, &pacer, &mut counters);
+            if c.episode_active() {
+                // An episode just started: its first action (the learner may send it as soon as
+                // it has the reply) belongs to the episode's own mode, not to this one.
+                last_action_ns = rt::monotonic_ns();
+                continue;
+            }
+            while let Some(a) = ep.next_action() {
+                // No episode runs: the controller drops it and counts it.
+                let _ = c.submit_action(&a);
+            }
+            if !ep.publish_state(&c.controller_state(rt::monotonic_ns())) {
+                counters.publish_failures += 1;
+            }
+            shared.ready.store(true, Ordering::Relaxed);
+            ep.wait_action_event(Duration::from_millis(1));
         } else {
-            if was_lockstep {
+            if unpaced {
                 pacer.rearm();
-                was_lockstep = false;
+                unpaced = false;
             }
             // A robot whose clock paces the loop blocks in `wait_for_cycle` inside the tick;
             // only a host-paced backend sleeps to our own deadlines.
@@ -151,16 +226,17 @@ pub fn run_loop(
             } else {
                 pacer.start_unpaced()
             };
-            ep.serve_commands(|req| respond(&mut c, robot, &pacer, req));
+            serve(&ep, &info, &mut c, robot, &pacer, &mut counters);
+            if c.lockstep() {
+                // A lockstep episode just started: no wall-clock tick any more, and its first
+                // action is answered by the lockstep branch.
+                last_action_ns = rt::monotonic_ns();
+                continue;
+            }
             ep.drain_action_events();
             while let Some(a) = ep.next_action() {
                 last_action_ns = t;
                 let _ = c.submit_action(&a);
-            }
-            if c.lockstep() {
-                // A lockstep episode just started: no wall-clock tick any more.
-                last_action_ns = rt::monotonic_ns();
-                continue;
             }
             if let Err(e) = c.tick(robot) {
                 counters.backend_errors += 1;

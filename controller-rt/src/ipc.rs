@@ -10,6 +10,12 @@
 //! | `action` | pub/sub [`Action`] | learner -> daemon | buffer 4, 4 publishers |
 //! | `action/event` | event | learner -> daemon, after each action | |
 //! | `command` | request/response [`CommandRequest`] -> [`CommandResponse`] | learner -> daemon | 4 clients |
+//! | `info` | request/response [`InfoRequest`] -> [`DaemonInfo`] | any -> daemon | 8 clients |
+//!
+//! `info` tells a client what it talks to (backend, whether the robot paces the loop, the
+//! simulator's task and seed), so a learner can refuse a daemon of another task or ask a
+//! robot-paced backend for lockstep with a clear message. Its types live here, not in `shared`:
+//! only clients that link this crate use them.
 //!
 //! Both sides open the services through the same builders here ([`open_services`]), so the QoS
 //! settings always agree. Subscribers cannot be attached to a WaitSet in iceoryx2 0.10, hence the
@@ -30,7 +36,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shared::messages::{Action, CommandRequest, CommandResponse, ControllerState, Observation};
+use shared::messages::{
+    Action, CommandRequest, CommandResponse, ControllerState, MESSAGE_VERSION, Observation,
+};
 use shared::services::ServiceNames;
 use std::time::{Duration, Instant};
 
@@ -69,6 +77,89 @@ fn name(s: &str) -> Result<ServiceName, IpcError> {
     s.try_into().map_err(|e| err("name", s, e))
 }
 
+/// Request of the `info` service.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("insertion::InfoRequest/v1")]
+pub struct InfoRequest {
+    /// [`MESSAGE_VERSION`].
+    pub version: u32,
+    pub reserved: u32,
+}
+
+impl Default for InfoRequest {
+    fn default() -> Self {
+        Self {
+            version: MESSAGE_VERSION,
+            reserved: 0,
+        }
+    }
+}
+
+/// What a daemon runs, answered on the `info` service. Text fields are UTF-8, zero-padded.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("insertion::DaemonInfo/v1")]
+pub struct DaemonInfo {
+    /// [`MESSAGE_VERSION`].
+    pub version: u32,
+    /// 1 if the robot's own clock paces the loop ([`crate::Pacing::Robot`]): no lockstep.
+    pub robot_paced: u32,
+    /// Seed of the simulator backend (0 for a real arm).
+    pub seed: u64,
+    /// Backend name as the config spells it (`sim`, `ur3e`).
+    pub backend: [u8; 16],
+    /// `TaskConfig::name` of the simulated cell; empty for a real arm.
+    pub task: [u8; 128],
+}
+
+fn put_text<const N: usize>(text: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    // Truncate on a character boundary so the field stays valid UTF-8.
+    let mut n = text.len().min(N);
+    while !text.is_char_boundary(n) {
+        n -= 1;
+    }
+    out[..n].copy_from_slice(&text.as_bytes()[..n]);
+    out
+}
+
+fn get_text(bytes: &[u8]) -> &str {
+    let n = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
+    std::str::from_utf8(&bytes[..n]).unwrap_or("<not UTF-8>")
+}
+
+impl DaemonInfo {
+    pub fn new(backend: &str, robot_paced: bool, task: Option<&str>, seed: u64) -> Self {
+        Self {
+            version: MESSAGE_VERSION,
+            robot_paced: u32::from(robot_paced),
+            seed,
+            backend: put_text(backend),
+            task: put_text(task.unwrap_or("")),
+        }
+    }
+
+    pub fn backend(&self) -> &str {
+        get_text(&self.backend)
+    }
+
+    /// The simulated task, `None` for a real arm.
+    pub fn task(&self) -> Option<&str> {
+        Some(get_text(&self.task)).filter(|t| !t.is_empty())
+    }
+
+    /// True if the daemon can run lockstep episodes (its backend is paced by the host).
+    pub fn lockstep_capable(&self) -> bool {
+        self.robot_paced == 0
+    }
+}
+
+/// Name of the `info` service of `instance`.
+pub fn info_service_name(instance: &str) -> String {
+    format!("insertion/{instance}/info")
+}
+
 /// Removes the resources of dead iceoryx2 nodes (a SIGKILLed client leaves its ports behind,
 /// occupying publisher/client slots until someone cleans up). Returns how many were removed.
 pub fn cleanup_dead_nodes() -> usize {
@@ -99,6 +190,13 @@ pub struct Services {
         CommandRequest,
         (),
         CommandResponse,
+        (),
+    >,
+    pub info: iceoryx2::service::port_factory::request_response::PortFactory<
+        S,
+        InfoRequest,
+        (),
+        DaemonInfo,
         (),
     >,
 }
@@ -158,6 +256,15 @@ pub fn open_services(node: &Node<S>, instance: &str) -> Result<Services, IpcErro
         .max_active_requests_per_client(2)
         .open_or_create()
         .map_err(|e| err("open", &names.command, e))?;
+    let info_name = info_service_name(instance);
+    let info = node
+        .service_builder(&name(&info_name)?)
+        .request_response::<InfoRequest, DaemonInfo>()
+        .max_clients(8)
+        .max_servers(1)
+        .max_active_requests_per_client(2)
+        .open_or_create()
+        .map_err(|e| err("open", &info_name, e))?;
     Ok(Services {
         names,
         state,
@@ -166,6 +273,7 @@ pub fn open_services(node: &Node<S>, instance: &str) -> Result<Services, IpcErro
         action,
         action_event,
         command,
+        info,
     })
 }
 
@@ -186,6 +294,7 @@ pub struct Endpoint {
     action: Subscriber<S, Action, ()>,
     action_listener: Listener<S>,
     server: Server<S, CommandRequest, (), CommandResponse, ()>,
+    info_server: Server<S, InfoRequest, (), DaemonInfo, ()>,
     // Declared last: ports must drop before their node.
     _node: Node<S>,
 }
@@ -227,9 +336,21 @@ impl Endpoint {
                 .server_builder()
                 .create()
                 .map_err(|e| err("create server on", &n.command, e))?,
+            info_server: sv
+                .info
+                .server_builder()
+                .create()
+                .map_err(|e| err("create server on", &info_service_name(instance), e))?,
             services: sv,
             _node: node,
         })
+    }
+
+    /// Answers every pending `info` request with `info`.
+    pub fn serve_info(&self, info: &DaemonInfo) {
+        while let Ok(Some(req)) = self.info_server.receive() {
+            let _ = req.send_copy(*info);
+        }
     }
 
     /// Publishes the latest state (errors are counted by the caller, never fatal).
@@ -291,6 +412,7 @@ pub struct Client {
     observation_listener: Listener<S>,
     state: Subscriber<S, ControllerState, ()>,
     command: IoxClient<S, CommandRequest, (), CommandResponse, ()>,
+    info: IoxClient<S, InfoRequest, (), DaemonInfo, ()>,
     _node: Node<S>,
 }
 
@@ -335,9 +457,40 @@ impl Client {
                 .client_builder()
                 .create()
                 .map_err(|e| err("create client on", &n.command, e))?,
+            info: sv
+                .info
+                .client_builder()
+                .create()
+                .map_err(|e| err("create client on", &info_service_name(instance), e))?,
             services: sv,
             _node: node,
         })
+    }
+
+    /// What the daemon runs; `Ok(None)` if it serves no `info` (a daemon older than the
+    /// service) within `timeout`.
+    pub fn daemon_info(&self, timeout: Duration) -> Result<Option<DaemonInfo>, IpcError> {
+        let name = info_service_name(&self.instance);
+        if !self.controller_present() {
+            return Err(self.gone("command server", &self.services.names.command));
+        }
+        if self.services.info.dynamic_config().number_of_servers() == 0 {
+            return Ok(None);
+        }
+        let pending = self
+            .info
+            .send_copy(InfoRequest::default())
+            .map_err(|e| err("send request on", &name, e))?;
+        let start = Instant::now();
+        loop {
+            if let Ok(Some(r)) = pending.receive() {
+                return Ok(Some(*r.payload()));
+            }
+            if start.elapsed() > timeout {
+                return Ok(None);
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
     }
 
     /// True while a controller serves this instance's commands.

@@ -6,9 +6,10 @@
 //! ```
 //!
 //! The control thread runs the loop of `controller_rt::daemon`; this main thread handles
-//! SIGINT/SIGTERM (clean shutdown: hold, then exit 0), tells systemd READY=1 once the loop has
-//! ticked, pings WATCHDOG=1 only while the loop's heartbeat moves, and cleans up the iceoryx2
-//! resources of dead client processes once a second. Logs go to stderr (journald under systemd).
+//! SIGINT/SIGTERM (clean shutdown: hold, then exit 0), tells systemd READY=1 once the loop runs
+//! (has ticked, or, on an idle simulator, which does not tick outside episodes, served once),
+//! pings WATCHDOG=1 only while the loop's heartbeat moves, and cleans up the iceoryx2 resources
+//! of dead client processes once a second. Logs go to stderr (journald under systemd).
 
 use anyhow::Context;
 use clap::Parser;

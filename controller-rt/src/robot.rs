@@ -100,6 +100,13 @@ pub trait Robot {
     fn teleport(&mut self, _pose: &Pose) -> Result<bool, RobotError> {
         Ok(false)
     }
+
+    /// The task a simulated cell was built for (`TaskConfig::name`); `None` for a real arm,
+    /// whose task the controller cannot know. Reported to learners by the daemon's `info`
+    /// service so that a learner trained for another task is refused.
+    fn task_name(&self) -> Option<&str> {
+        None
+    }
 }
 
 impl<R: Robot + ?Sized> Robot for Box<R> {
@@ -120,6 +127,9 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn teleport(&mut self, pose: &Pose) -> Result<bool, RobotError> {
         (**self).teleport(pose)
+    }
+    fn task_name(&self) -> Option<&str> {
+        (**self).task_name()
     }
 }
 

@@ -12,13 +12,19 @@ pub struct SimRobot {
 }
 
 impl SimRobot {
-    /// Builds the simulator of `task` (a name under `configs/tasks/` or a path) with `seed`, and
-    /// puts the arm at a start pose drawn from the task's distribution.
+    /// Builds the simulator of `task` (a name under `configs/tasks/` or a path) with `seed`; the
+    /// arm rests at the simulator's initial pose, 50 mm above the target, until a reset.
+    ///
+    /// One start pose is drawn and not used: the random stream (start poses and sensor noise
+    /// share it) then stands exactly where it stands in the learner's in-process environment
+    /// just before its first reset with the same seed. A learner whose first reset sends that
+    /// seed's first start pose therefore sees the same sensor noise through the daemon as
+    /// in-process, and its first lockstep episode is bit-identical (the daemon does not tick
+    /// the simulator outside episodes; see `daemon`).
     pub fn new(task: &str, seed: u64) -> anyhow::Result<Self> {
         let cfg = sim::load_task(task)?;
         let mut sim = sim::Sim::new(&cfg, seed)?;
-        let start = sim.sample_start_pose();
-        sim.reset(&start);
+        let _aligns_the_stream = sim.sample_start_pose();
         Ok(Self { sim })
     }
 
@@ -63,5 +69,8 @@ impl Robot for SimRobot {
     fn teleport(&mut self, pose: &Pose) -> Result<bool, RobotError> {
         self.sim.reset(pose);
         Ok(true)
+    }
+    fn task_name(&self) -> Option<&str> {
+        Some(&self.sim.task().name)
     }
 }

@@ -20,6 +20,10 @@ pub struct EvalArgs {
     /// Markdown output; default `<run>/eval.md`.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write the report as JSON (the groups' trials, successes, collisions and mean steps;
+    /// read by `learner experiment`).
+    #[arg(long)]
+    pub json: Option<PathBuf>,
     /// libtorch threads (default: the cores minus the current load average, at least 1).
     #[arg(long)]
     pub threads: Option<i32>,
@@ -32,6 +36,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let md = report.markdown();
     let out = args.out.unwrap_or_else(|| args.run.join("eval.md"));
     write_atomic(&out, md.as_bytes())?;
+    if let Some(json) = &args.json {
+        write_atomic(json, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    }
     print!("{md}");
     println!("\nwritten to {}", out.display());
     Ok(())

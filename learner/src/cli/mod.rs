@@ -4,7 +4,9 @@ use clap::{Parser, Subcommand};
 
 pub mod demo;
 mod eval;
+mod experiment;
 mod sac;
+mod serve;
 mod skill;
 mod train;
 mod traj;
@@ -30,6 +32,9 @@ pub enum Command {
     /// Evaluate a training run's newest checkpoint with the paper's Table 1 protocol
     /// (start-pose groups, deterministic policy); writes a Markdown table.
     Eval(eval::EvalArgs),
+    /// Experiments: seeds x tasks x methods of training runs, in parallel processes or as cluster
+    /// jobs, and the paper's figures and tables from the finished runs.
+    Experiment(experiment::ExperimentArgs),
     /// Soft Actor-Critic: validation experiments (Pendulum-v1) and the update benchmark.
     Sac(sac::SacArgs),
     /// Trajectory learning: fit DMPs to demonstrations, adapt them (ADMP), plot, benchmark.
@@ -38,6 +43,9 @@ pub enum Command {
     Skill(skill::SkillArgs),
     /// Demonstrations from a real UR3e (or ur-emulator): record hand-guided motion over RTDE.
     Demo(demo::DemoArgs),
+    /// The learner as a service: HTTP API, live web page, Prometheus metrics; starts, stops and
+    /// resumes `learner train` runs (docs/serve.md).
+    Serve(serve::ServeArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -45,10 +53,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Doctor => doctor(),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Experiment(args) => experiment::run(args),
         Command::Sac(args) => sac::run(args),
         Command::Traj(args) => traj::run(args),
         Command::Skill(args) => skill::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Serve(args) => serve::run(args),
     }
 }
 

@@ -1,14 +1,17 @@
 //! `learner train`: learn a new insertion task on the embedded simulator (controller law,
-//! supervisor and rapier simulation in-process, in lockstep).
+//! supervisor and rapier simulation in-process, in lockstep; `env = "local"`) or through a
+//! running controller-rt daemon (`env = "ipc"`, lockstep or real time).
 
-use crate::insertion::build::{build_env, method_name, resume_latest};
+use crate::insertion::build::{
+    build_insertion_env, method_name, resolve_sac_config, resume_latest,
+};
 use crate::insertion::metrics;
 use crate::insertion::run::{RunDir, write_atomic};
 use crate::sac::Trainer;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use anyhow::{Context, bail};
 use clap::Args;
-use shared::config::{ControllerConfig, LearnerConfig, Method};
+use shared::config::{ControllerConfig, EnvKind, IpcMode, LearnerConfig, Method};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -35,6 +38,13 @@ pub struct TrainArgs {
     /// exists, else the built-in defaults.
     #[arg(long)]
     pub controller_config: Option<PathBuf>,
+    /// Environment: `local` (in-process, the default) or `ipc` (a running controller-rt, see
+    /// the config's `instance` and `[ipc]`).
+    #[arg(long, value_parser = parse_env)]
+    pub env: Option<EnvKind>,
+    /// iceoryx2 instance of the controller-rt for `--env ipc` (default from the config, `cell0`).
+    #[arg(long)]
+    pub instance: Option<String>,
     /// Continue from the newest checkpoint in the run directory.
     #[arg(long)]
     pub resume: bool,
@@ -65,6 +75,14 @@ fn parse_method(s: &str) -> Result<Method, String> {
         .map_err(|_| format!("unknown method `{s}`; one of {}", all.join(", ")))
 }
 
+fn parse_env(s: &str) -> Result<EnvKind, String> {
+    match s {
+        "local" => Ok(EnvKind::Local),
+        "ipc" => Ok(EnvKind::Ipc),
+        _ => Err(format!("unknown environment `{s}`; one of local, ipc")),
+    }
+}
+
 fn load_or_default<T>(explicit: Option<&Path>, default_path: &str) -> anyhow::Result<T>
 where
     T: serde::de::DeserializeOwned + shared::config::Validate + Default,
@@ -93,10 +111,17 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
+    if let Some(e) = args.env {
+        cfg.env = e;
+    }
+    if let Some(i) = &args.instance {
+        cfg.instance = i.clone();
+    }
     tune_allocator();
     tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
 
-    let env = build_env(&cfg, &controller_cfg)?;
+    let env = build_insertion_env(&cfg, &controller_cfg)?;
+    cfg.sac = resolve_sac_config(&cfg, &env)?;
     let task = env.task().clone();
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
@@ -138,8 +163,19 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             trainer.counters.episodes
         );
     }
+    let through = match cfg.env {
+        EnvKind::Local => "in-process".to_owned(),
+        EnvKind::Ipc => format!(
+            "through controller-rt `{}` ({})",
+            cfg.instance,
+            match cfg.ipc.mode {
+                IpcMode::Lockstep => "lockstep",
+                IpcMode::Realtime => "real time",
+            }
+        ),
+    };
     eprintln!(
-        "learning {} with method {} (seed {}), {} steps, {:?}, {} threads -> {}",
+        "learning {} {through} with method {} (seed {}), {} steps, {:?}, {} threads -> {}",
         task.name,
         method_name(cfg.method),
         cfg.seed,

@@ -183,6 +183,14 @@ fn raw_samples(
     (x, y)
 }
 
+/// Serialises the users of libtorch's process-global random generator (see `train`).
+fn torch_rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// Standard deviations of the goal-hold jitter: m and rad.
 const HOLD_JITTER: (f64, f64) = (0.002, 0.0175);
 
@@ -283,6 +291,9 @@ impl SkillPolicy {
             },
             finetune_steps: 0,
         };
+        // libtorch's generator is process-global (weight init here, dropout masks below): hold
+        // it for the whole training so concurrent trainings cannot interleave their draws.
+        let _rng = torch_rng_lock();
         tch::manual_seed(opts.seed as i64);
         let mut policy = Self::build(meta)?;
         let train = policy.normalised(&xtr, &ytr);
@@ -332,6 +343,10 @@ impl SkillPolicy {
         }
         let data = self.normalised(&x, &y);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // Dropout draws from libtorch's global generator: seed it, and hold it, so a fine-tuned
+        // policy depends only on its inputs and `seed`.
+        let _rng = torch_rng_lock();
+        tch::manual_seed(seed as i64);
         let mut opt = nn::Adam::default().build(&self.vs, cfg.learning_rate)?;
         let batch = (cfg.batch_size as usize).min(data.n).max(1);
         let (xt, yt) = data.tensors();
@@ -494,6 +509,14 @@ impl SkillPolicy {
         })?;
         policy.refresh_fast();
         Ok(policy)
+    }
+
+    /// An independent copy (same metadata and weights), e.g. to fine-tune from a fixed base.
+    pub fn duplicate(&self) -> Result<Self, PolicyError> {
+        let mut copy = Self::build(self.meta.clone())?;
+        copy.vs.copy(&self.vs)?;
+        copy.refresh_fast();
+        Ok(copy)
     }
 
     fn clamp_step(&self, step: &mut [f64; 6]) {

@@ -1,16 +1,19 @@
-//! Construction of the `local` insertion environment and its IL agent from a learner config,
-//! shared by `learner train` and `learner eval` so that an evaluated policy always meets the
-//! environment it was trained in (same task, reward, controller config, Algorithm 1 settings
-//! and IL agent, all seeded by the run's seed).
+//! Construction of the insertion environment (`local` or `ipc`, the config's `env`) and its IL
+//! agent from a learner config, shared by `learner train` and `learner eval` so that an
+//! evaluated policy always meets the environment it was trained in (same task, reward,
+//! controller config, Algorithm 1 settings and IL agent, all seeded by the run's seed).
 
-use super::env::LocalInsertionEnv;
+use super::env::{InsertionEnv, LocalInsertionEnv, nominal_action};
 use super::il_agent::{AdmpAgent, DemoAgent, expert_demonstrations};
+use super::ipc_env::IpcInsertionEnv;
 use super::modular::ModularLearning;
 use super::subgoal::{GoalAsSubgoal, SubgoalPolicy};
 use crate::dmp::Variant;
+use crate::env::Environment;
 use crate::sac::Trainer;
 use anyhow::Context;
-use shared::config::{ControllerConfig, LearnerConfig, Method, TaskConfig};
+use shared::config::{ControllerConfig, EnvKind, LearnerConfig, Method, TaskConfig};
+use shared::messages::CONTROLLER_ACTION_DIM;
 use std::path::{Path, PathBuf};
 
 /// The method's name as the CLI and run directories spell it.
@@ -62,7 +65,8 @@ pub fn subgoal_policy(
 }
 
 /// The `local` environment of `cfg.task` with the IL agent of `cfg.method`, Algorithm 1 in its
-/// initial state (flag 0), seeded with `cfg.seed`.
+/// initial state (flag 0), seeded with `cfg.seed` (whatever `cfg.env` says; see
+/// [`build_insertion_env`]).
 pub fn build_env(
     cfg: &LearnerConfig,
     controller_cfg: &ControllerConfig,
@@ -79,12 +83,84 @@ pub fn build_env(
     )
 }
 
+/// The environment `cfg.env` names: [`build_env`]'s `local` one, or the `ipc` one connected to
+/// the controller-rt of `cfg.instance` (an error names the instance if none runs, or if it
+/// simulates another task or cannot run `cfg.ipc.mode`). `controller_cfg` is only used by
+/// `local`: over IPC the daemon applies its own.
+pub fn build_insertion_env(
+    cfg: &LearnerConfig,
+    controller_cfg: &ControllerConfig,
+) -> anyhow::Result<InsertionEnv> {
+    match cfg.env {
+        EnvKind::Local => Ok(InsertionEnv::Local(Box::new(build_env(
+            cfg,
+            controller_cfg,
+        )?))),
+        EnvKind::Ipc => {
+            let task = sim::load_task(&cfg.task)?;
+            // The IL agent is set up (seconds) only once the daemon passed its checks.
+            let env = IpcInsertionEnv::connect(
+                task.clone(),
+                &cfg.instance,
+                &cfg.ipc,
+                cfg.reward.clone(),
+                ModularLearning::new(&cfg.modular),
+                || subgoal_policy(cfg, &task),
+                cfg.seed,
+            )?;
+            Ok(InsertionEnv::Ipc(Box::new(env)))
+        }
+    }
+}
+
+/// The SAC config a run of `cfg` trains with: `cfg.sac`, and, when `exploration.from_nominal`
+/// is on and `sac.initial_action` is not set, the initial policy at the nominal controller of
+/// `env`'s action space (see [`shared::config::ExplorationConfig`]). Resolving twice gives the
+/// same config, so a run's written `config.toml`, its resume and its evaluation agree on the
+/// checkpoint hash.
+pub fn resolve_sac_config(
+    cfg: &LearnerConfig,
+    env: &dyn Environment,
+) -> anyhow::Result<shared::config::SacConfig> {
+    let mut sac = cfg.sac.clone();
+    let dim = env.action_spec().dim();
+    if cfg.exploration.from_nominal {
+        if sac.initial_action.is_empty() {
+            sac.initial_action = nominal_action(dim, &cfg.exploration.nominal_selection);
+        }
+        if sac.initial_std.is_empty() {
+            let e = &cfg.exploration;
+            sac.initial_std = (0..dim)
+                .map(|i| {
+                    if i < CONTROLLER_ACTION_DIM {
+                        e.initial_std
+                    } else {
+                        e.initial_dmp_std
+                    }
+                })
+                .collect();
+        }
+    }
+    for (field, len, allowed) in [
+        ("initial_action", sac.initial_action.len(), &[0, dim][..]),
+        ("initial_std", sac.initial_std.len(), &[0, 1, dim][..]),
+    ] {
+        anyhow::ensure!(
+            allowed.contains(&len),
+            "sac.{field} has {len} components; method {} on {} has a {dim}-dimensional action",
+            method_name(cfg.method),
+            cfg.task
+        );
+    }
+    Ok(sac)
+}
+
 /// Loads the newest checkpoint under `root` into `trainer` (`Ok(None)` if there is none) and
 /// makes the next step start a new episode: the environment's snapshot restores Algorithm 1's
-/// state and the episode counter, not the simulator mid-episode (see
+/// state and the episode counter, not the simulator or robot mid-episode (see
 /// [`LocalInsertionEnv::snapshot`](crate::env::Environment::snapshot)).
-pub fn resume_latest(
-    trainer: &mut Trainer<LocalInsertionEnv>,
+pub fn resume_latest<E: Environment>(
+    trainer: &mut Trainer<E>,
     root: &Path,
 ) -> anyhow::Result<Option<PathBuf>> {
     let dir = trainer.resume_latest(root)?;

@@ -1,6 +1,11 @@
-//! The `local` insertion environment: the controller law and supervisor of `controller-rt` and
-//! the simulator of `sim`, linked in-process and stepped in lockstep (one RL step = 25 control
-//! ticks, as fast as the CPU allows). The daemon runs the very same [`Controller`] code.
+//! The insertion task as an [`Environment`]. The `local` environment ([`LocalInsertionEnv`]):
+//! the controller law and supervisor of `controller-rt` and the simulator of `sim`, linked
+//! in-process and stepped in lockstep (one RL step = 25 control ticks, as fast as the CPU
+//! allows). The daemon runs the very same [`Controller`] code; the `ipc` environment
+//! ([`super::ipc_env::IpcInsertionEnv`]) talks to it. Both share [`InsertionCore`]:
+//! observation, action, reward, episode ends and Algorithm 1 are one piece of code, and the
+//! environments differ only in how they reset, start, step and stop the controller.
+//! [`InsertionEnv`] is either, chosen by the learner config's `env`.
 //!
 //! Action (SAC output, each in [-1, 1]; paper Table 2): the 14 controller dimensions (a_p 6,
 //! K_p^p 1, K_p^f 1, S 6), mapped to gains by the controller's own config, followed, when the
@@ -20,8 +25,11 @@
 //!
 //! Episode ends (DESIGN.md): success (part seated, position error < tolerance, orientation error
 //! < tolerance) terminates; a collision (any wrench component over the task's limit, or a
-//! supervisor fault) terminates; the step limit truncates.
+//! supervisor fault) terminates; the step limit truncates. "Seated" is the simulator's ground
+//! truth in `local`; over IPC there is none, and success is the pose criterion alone (the goal
+//! pose lies inside the groove, so reaching it within tolerance means inserted).
 
+use super::ipc_env::IpcInsertionEnv;
 use super::modular::{DMP_PARAMS, ModularLearning};
 use super::reward::{Outcome, RewardTerms, reward};
 use super::subgoal::SubgoalPolicy;
@@ -29,8 +37,10 @@ use crate::env::{BoxSpec, EnvError, Environment, Transition, check_shapes};
 use controller_rt::Controller;
 use controller_rt::sim_backend::SimRobot;
 use shared::Pose;
-use shared::config::{ControllerConfig, RewardConfig, TaskConfig};
-use shared::messages::{Action, CONTROLLER_ACTION_DIM, FaultCode, ReplyCode, WRENCH_HISTORY_LEN};
+use shared::config::{ControllerConfig, RewardConfig, StartDistribution, TaskConfig};
+use shared::messages::{
+    Action, CONTROLLER_ACTION_DIM, FaultCode, Observation, ReplyCode, WRENCH_HISTORY_LEN,
+};
 
 /// Observation length (see the module docs).
 pub const OBSERVATION_DIM: usize = 6 + 6 + 6 + 6 * WRENCH_HISTORY_LEN + DMP_PARAMS + 2;
@@ -57,62 +67,67 @@ pub struct EpisodeSummary {
     pub final_distance: f64,
 }
 
-pub struct LocalInsertionEnv {
-    task: TaskConfig,
+/// The action (in [-1, 1]) of the nominal controller for an action space of `dim` dimensions:
+/// zero motion offset, the base gains, selection matrix `selection` (1 = position control), DMP
+/// parameters 0.
+pub fn nominal_action(dim: usize, selection: &[f64; 6]) -> Vec<f64> {
+    let mut a = vec![0.0; dim];
+    for (i, s) in selection.iter().enumerate() {
+        a[8 + i] = (2.0 * s - 1.0).clamp(-1.0, 1.0);
+    }
+    a
+}
+
+/// What every insertion environment shares: the task, reward, IL agent, Algorithm 1, the
+/// episode's goal, subgoal and DMP parameters, its counters and summary, and the observation
+/// vector. An environment resets and starts its controller, then calls
+/// [`InsertionCore::begin_episode`]; per step it sends [`InsertionCore::action_message`] and
+/// hands the answering observation to [`InsertionCore::after_step`].
+pub(crate) struct InsertionCore {
+    pub(crate) task: TaskConfig,
     reward_cfg: RewardConfig,
-    controller: Controller,
-    robot: SimRobot,
     subgoals: Box<dyn SubgoalPolicy + Send>,
-    modular: ModularLearning,
-    obs_spec: BoxSpec,
-    act_spec: BoxSpec,
-    goal: Pose,
+    pub(crate) modular: ModularLearning,
+    pub(crate) obs_spec: BoxSpec,
+    pub(crate) act_spec: BoxSpec,
+    pub(crate) goal: Pose,
     subgoal: Pose,
     dmp_params: [f64; DMP_PARAMS],
-    episode: u64,
-    step: u32,
-    running: bool,
+    pub(crate) episode: u64,
+    pub(crate) step: u32,
+    pub(crate) running: bool,
     total_reward: f64,
     peak_force: f64,
     last_terms: Option<RewardTerms>,
     last_summary: Option<EpisodeSummary>,
-    last_obs: shared::messages::Observation,
+    last_obs: Observation,
     /// Evaluation mode: episodes do not update Algorithm 1's state.
-    evaluation: bool,
+    pub(crate) evaluation: bool,
 }
 
-/// Format tag of [`LocalInsertionEnv`]'s snapshot.
-const SNAPSHOT_FORMAT: &str = "local-insertion-env/1";
+/// Snapshot formats the environments write; either restores into either (the state is the
+/// same: Algorithm 1 and the episode counter), so a run may continue in the other environment.
+const SNAPSHOT_FORMATS: [&str; 2] = [SNAPSHOT_FORMAT, super::ipc_env::SNAPSHOT_FORMAT];
 
-impl LocalInsertionEnv {
-    pub fn new(
+impl InsertionCore {
+    pub(crate) fn new(
         task: TaskConfig,
-        controller_cfg: &ControllerConfig,
         reward_cfg: RewardConfig,
         modular: ModularLearning,
         subgoals: Box<dyn SubgoalPolicy + Send>,
-        seed: u64,
-    ) -> anyhow::Result<Self> {
-        let sim = sim::Sim::new(&task, seed)?;
-        let goal = sim.target_pose();
-        let mut robot = SimRobot::from_sim(sim);
-        let mut controller = Controller::new(controller_cfg);
-        controller
-            .attach(&mut robot)
-            .map_err(|e| anyhow::anyhow!("attaching the controller to the simulator: {e}"))?;
+        goal: Pose,
+    ) -> Self {
         let act_dim = CONTROLLER_ACTION_DIM
             + if subgoals.uses_dmp_params() {
                 DMP_PARAMS
             } else {
                 0
             };
-        Ok(Self {
+        Self {
             obs_spec: BoxSpec::new(vec![-10.0; OBSERVATION_DIM], vec![10.0; OBSERVATION_DIM]),
             act_spec: BoxSpec::new(vec![-1.0; act_dim], vec![1.0; act_dim]),
             task,
             reward_cfg,
-            controller,
-            robot,
             subgoals,
             modular,
             goal,
@@ -125,52 +140,159 @@ impl LocalInsertionEnv {
             peak_force: 0.0,
             last_terms: None,
             last_summary: None,
-            last_obs: shared::messages::Observation::zeroed(),
+            last_obs: Observation::zeroed(),
             evaluation: false,
-        })
+        }
     }
 
-    pub fn task(&self) -> &TaskConfig {
-        &self.task
-    }
-
-    pub fn modular(&self) -> &ModularLearning {
-        &self.modular
-    }
-
-    /// The summary of the episode that ended with the last step, if it did.
-    pub fn last_episode(&self) -> Option<&EpisodeSummary> {
+    pub(crate) fn last_summary(&self) -> Option<&EpisodeSummary> {
         self.last_summary.as_ref()
     }
 
-    pub fn last_reward_terms(&self) -> Option<&RewardTerms> {
+    pub(crate) fn last_terms(&self) -> Option<&RewardTerms> {
         self.last_terms.as_ref()
     }
 
-    /// Episodes started so far (the controller's episode id of the current one).
-    pub fn episodes(&self) -> u64 {
+    /// Counts a new episode and returns its id (the controller's episode id).
+    pub(crate) fn next_episode(&mut self) -> u64 {
+        self.episode += 1;
         self.episode
     }
 
-    /// Evaluation mode (`learner eval`): while on, finished episodes leave Algorithm 1's flag,
-    /// counter and frozen parameters as they are, so every trial uses the same DMP parameters
-    /// (the frozen ones if set, else the first action's).
-    pub fn set_evaluation(&mut self, on: bool) {
-        self.evaluation = on;
+    /// The controller was reset to `start` and started episode `self.episode`; `first` is its
+    /// first observation. Writes the first observation vector into `obs`.
+    pub(crate) fn begin_episode(
+        &mut self,
+        start: &Pose,
+        first: Observation,
+        obs: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.step = 0;
+        self.total_reward = 0.0;
+        self.peak_force = 0.0;
+        self.running = true;
+        self.last_summary = None;
+        self.dmp_params = self.modular.episode_params(&[0.0; DMP_PARAMS]);
+        self.last_obs = first;
+        let pose = Pose::from_array(self.last_obs.pose).unwrap_or(*start);
+        self.subgoals
+            .begin_episode(start, &self.goal, &self.dmp_params)
+            .map_err(|e| EnvError::Backend(format!("subgoal policy: {e:#}")))?;
+        self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
+        self.write_observation(obs);
+        Ok(())
     }
 
-    /// Replaces the start-pose distribution. It takes effect at the next seeded `reset`, which
-    /// builds a fresh simulator from the task (an unseeded reset keeps the current simulator
-    /// and its distribution).
-    pub fn set_start_distribution(&mut self, start: shared::config::StartDistribution) {
-        self.task.start = start;
+    /// The controller message of this step's `action` (environment units, already checked for
+    /// shape). At the first step Algorithm 1 decides whether its DMP dimensions shape the
+    /// episode's profile.
+    pub(crate) fn action_message(&mut self, action: &[f32]) -> Result<Action, EnvError> {
+        if self.step == 0 && self.subgoals.uses_dmp_params() && !self.modular.is_frozen() {
+            // Algorithm 1: the DMP dimensions of the first action of an episode shape its profile.
+            let proposed: [f64; DMP_PARAMS] =
+                std::array::from_fn(|i| f64::from(action[CONTROLLER_ACTION_DIM + i]));
+            self.dmp_params = self.modular.episode_params(&proposed);
+            let pose = Pose::from_array(self.last_obs.pose).unwrap_or(self.goal);
+            self.subgoals
+                .begin_episode(&pose, &self.goal, &self.dmp_params)
+                .map_err(|e| EnvError::Backend(format!("subgoal policy: {e:#}")))?;
+            self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
+        }
+        let mut a = Action::hold(
+            self.episode,
+            u64::from(self.step) + 1,
+            self.subgoal.to_array(),
+        );
+        a.reference_wrench = self.task.reference_wrench;
+        for (dst, src) in a.controller.iter_mut().zip(action) {
+            *dst = f64::from(src.clamp(-1.0, 1.0));
+        }
+        Ok(a)
     }
 
-    pub fn sim(&self) -> &sim::Sim {
-        self.robot.sim()
+    /// Books the observation `o` that answered this step's action: reward, episode end,
+    /// Algorithm 1, the next subgoal, and the next observation vector into `obs`. `seated` is
+    /// the simulator's ground truth where there is one (pass `true` where there is none: success
+    /// is then the pose criterion alone). The caller stops its controller's episode if this
+    /// returns an end.
+    pub(crate) fn after_step(
+        &mut self,
+        o: Observation,
+        seated: bool,
+        obs: &mut [f32],
+    ) -> Result<(Transition, Option<EpisodeEnd>), EnvError> {
+        self.last_obs = o;
+        self.step += 1;
+
+        let pose = Pose::from_array(o.pose).map_err(|e| EnvError::Backend(e.to_string()))?;
+        let over_limit = o
+            .wrench_peak
+            .iter()
+            .zip(&self.task.max_wrench)
+            .any(|(w, m)| w > m);
+        let supervisor_fault = FaultCode::try_from(o.fault).unwrap_or(FaultCode::Backend);
+        self.peak_force = self
+            .peak_force
+            .max(o.wrench_peak[..3].iter().cloned().fold(0.0, f64::max));
+        let outcome = if over_limit || supervisor_fault != FaultCode::None {
+            Outcome::Collision
+        } else if seated && self.within_tolerance(&pose) {
+            Outcome::Success
+        } else {
+            Outcome::Running
+        };
+        let force_error: [f64; 6] =
+            std::array::from_fn(|i| self.task.reference_wrench[i] - o.wrench[i]);
+        let terms = reward(
+            &self.reward_cfg,
+            &pose.error_to(&self.goal),
+            &force_error,
+            outcome,
+            f64::from(self.step) / f64::from(self.task.episode_steps.max(1)),
+        );
+        self.total_reward += terms.total();
+        self.last_terms = Some(terms);
+
+        let time_limit = self.step >= self.task.episode_steps;
+        let end = match outcome {
+            Outcome::Success => Some(EpisodeEnd::Success),
+            Outcome::Collision => Some(EpisodeEnd::Collision),
+            Outcome::Running if time_limit => Some(EpisodeEnd::TimeLimit),
+            Outcome::Running => None,
+        };
+        if let Some(end) = end {
+            self.running = false;
+            if !self.evaluation {
+                self.modular
+                    .end_episode(end == EpisodeEnd::Success, &self.dmp_params);
+            }
+            self.last_summary = Some(EpisodeSummary {
+                end,
+                steps: self.step,
+                total_reward: self.total_reward,
+                peak_force: self.peak_force,
+                final_distance: pose.distance(&self.goal),
+            });
+        } else {
+            self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
+        }
+        self.write_observation(obs);
+        let t = Transition {
+            reward: terms.total(),
+            terminated: matches!(end, Some(EpisodeEnd::Success | EpisodeEnd::Collision)),
+            truncated: end == Some(EpisodeEnd::TimeLimit),
+        };
+        Ok((t, end))
     }
 
-    fn write_observation(&self, obs: &mut [f32]) {
+    /// The TCP is within the task's position and orientation tolerance of the goal.
+    fn within_tolerance(&self, pose: &Pose) -> bool {
+        let s = &self.task.success;
+        pose.distance(&self.goal) < s.position_tolerance
+            && pose.angle_to(&self.goal).to_degrees() < s.orientation_tolerance_deg
+    }
+
+    pub(crate) fn write_observation(&self, obs: &mut [f32]) {
         let o = &self.last_obs;
         let pose = Pose::from_array(o.pose).unwrap_or(self.goal);
         let e = pose.error_to(&self.subgoal);
@@ -198,184 +320,25 @@ impl LocalInsertionEnv {
         put(f64::from(self.step) / f64::from(self.task.episode_steps));
     }
 
-    fn success(&self, pose: &Pose) -> bool {
-        let s = &self.task.success;
-        self.robot.sim().sensors().truth.seated
-            && pose.distance(&self.goal) < s.position_tolerance
-            && pose.angle_to(&self.goal).to_degrees() < s.orientation_tolerance_deg
-    }
-}
-
-impl Environment for LocalInsertionEnv {
-    fn name(&self) -> &str {
-        &self.task.name
-    }
-
-    fn observation_spec(&self) -> &BoxSpec {
-        &self.obs_spec
-    }
-
-    fn action_spec(&self) -> &BoxSpec {
-        &self.act_spec
-    }
-
-    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
-        check_shapes(self, None, obs)?;
-        if let Some(seed) = seed {
-            // A fresh simulator reseeds every random stream (start poses, sensor noise).
-            let sim =
-                sim::Sim::new(&self.task, seed).map_err(|e| EnvError::Backend(e.to_string()))?;
-            self.robot = SimRobot::from_sim(sim);
-        }
-        let start = self.robot.sim_mut().sample_start_pose();
-        let backend = |e: controller_rt::RobotError| EnvError::Backend(e.to_string());
-        match self
-            .controller
-            .reset(&start, &mut self.robot)
-            .map_err(backend)?
-        {
-            ReplyCode::Ok => {}
-            other => {
-                return Err(EnvError::Backend(format!(
-                    "controller reset answered {other}"
-                )));
-            }
-        }
-        self.episode += 1;
-        match self.controller.start_episode(self.episode, true) {
-            ReplyCode::Ok => {}
-            other => return Err(EnvError::Backend(format!("start episode answered {other}"))),
-        }
-        self.step = 0;
-        self.total_reward = 0.0;
-        self.peak_force = 0.0;
-        self.running = true;
-        self.last_summary = None;
-        self.dmp_params = self.modular.episode_params(&[0.0; DMP_PARAMS]);
-        self.last_obs = self.controller.take_observation();
-        let pose = Pose::from_array(self.last_obs.pose).unwrap_or(start);
-        self.subgoals
-            .begin_episode(&start, &self.goal, &self.dmp_params)
-            .map_err(|e| EnvError::Backend(format!("subgoal policy: {e:#}")))?;
-        self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
-        self.write_observation(obs);
-        Ok(())
-    }
-
-    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Transition, EnvError> {
-        check_shapes(self, Some(action), obs)?;
-        if !self.running {
-            return Err(EnvError::NotRunning);
-        }
-        if self.step == 0 && self.subgoals.uses_dmp_params() && !self.modular.is_frozen() {
-            // Algorithm 1: the DMP dimensions of the first action of an episode shape its profile.
-            let proposed: [f64; DMP_PARAMS] =
-                std::array::from_fn(|i| f64::from(action[CONTROLLER_ACTION_DIM + i]));
-            self.dmp_params = self.modular.episode_params(&proposed);
-            let pose = Pose::from_array(self.last_obs.pose).unwrap_or(self.goal);
-            self.subgoals
-                .begin_episode(&pose, &self.goal, &self.dmp_params)
-                .map_err(|e| EnvError::Backend(format!("subgoal policy: {e:#}")))?;
-            self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
-        }
-        let mut a = Action::hold(
-            self.episode,
-            u64::from(self.step) + 1,
-            self.subgoal.to_array(),
-        );
-        a.reference_wrench = self.task.reference_wrench;
-        for (dst, src) in a.controller.iter_mut().zip(action) {
-            *dst = f64::from(src.clamp(-1.0, 1.0));
-        }
-        let (o, _applied) = self
-            .controller
-            .step_action(&a, &mut self.robot)
-            .map_err(|e| EnvError::Backend(e.to_string()))?;
-        self.last_obs = o;
-        self.step += 1;
-
-        let pose = Pose::from_array(o.pose).map_err(|e| EnvError::Backend(e.to_string()))?;
-        let over_limit = o
-            .wrench_peak
-            .iter()
-            .zip(&self.task.max_wrench)
-            .any(|(w, m)| w > m);
-        let supervisor_fault = FaultCode::try_from(o.fault).unwrap_or(FaultCode::Backend);
-        self.peak_force = self
-            .peak_force
-            .max(o.wrench_peak[..3].iter().cloned().fold(0.0, f64::max));
-        let outcome = if over_limit || supervisor_fault != FaultCode::None {
-            Outcome::Collision
-        } else if self.success(&pose) {
-            Outcome::Success
-        } else {
-            Outcome::Running
-        };
-        let force_error: [f64; 6] =
-            std::array::from_fn(|i| self.task.reference_wrench[i] - o.wrench[i]);
-        let terms = reward(
-            &self.reward_cfg,
-            &pose.error_to(&self.goal),
-            &force_error,
-            outcome,
-        );
-        self.total_reward += terms.total();
-        self.last_terms = Some(terms);
-
-        let time_limit = self.step >= self.task.episode_steps;
-        let end = match outcome {
-            Outcome::Success => Some(EpisodeEnd::Success),
-            Outcome::Collision => Some(EpisodeEnd::Collision),
-            Outcome::Running if time_limit => Some(EpisodeEnd::TimeLimit),
-            Outcome::Running => None,
-        };
-        if let Some(end) = end {
-            self.running = false;
-            self.controller.stop_episode();
-            if !self.evaluation {
-                self.modular
-                    .end_episode(end == EpisodeEnd::Success, &self.dmp_params);
-            }
-            self.last_summary = Some(EpisodeSummary {
-                end,
-                steps: self.step,
-                total_reward: self.total_reward,
-                peak_force: self.peak_force,
-                final_distance: pose.distance(&self.goal),
-            });
-        } else {
-            self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
-        }
-        self.write_observation(obs);
-        Ok(Transition {
-            reward: terms.total(),
-            terminated: matches!(end, Some(EpisodeEnd::Success | EpisodeEnd::Collision)),
-            truncated: end == Some(EpisodeEnd::TimeLimit),
-        })
-    }
-
-    /// Algorithm 1's state (flag, failure counter, frozen DMP parameters, releases) and the
-    /// episode counter, as JSON. The simulator's mid-episode state is not part of it: after a
-    /// restore the environment is between episodes, and a resumed run starts a new episode
-    /// (use [`crate::insertion::build::resume_latest`], which makes the trainer reset). The IL
-    /// agent's fine-tuned skill policy is not saved either: it is re-fine-tuned on the adapted
-    /// profile at the next episode start, warm-started from the base-task policy.
-    fn snapshot(&self) -> Option<serde_json::Value> {
+    /// Algorithm 1's state and the episode counter, tagged `format`.
+    pub(crate) fn snapshot(&self, format: &str) -> Option<serde_json::Value> {
         Some(serde_json::json!({
-            "format": SNAPSHOT_FORMAT,
+            "format": format,
             "episode": self.episode,
             "modular": serde_json::to_value(&self.modular).ok()?,
         }))
     }
 
-    /// Restores [`Environment::snapshot`]'s state. Algorithm 1's settings (kappa, end-to-end)
-    /// stay this run's configured ones; only its state comes from the snapshot.
-    fn restore(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+    /// Restores [`InsertionCore::snapshot`]'s state (of either environment). Algorithm 1's
+    /// settings (kappa, end-to-end) stay this run's configured ones; only its state comes from
+    /// the snapshot. The environment is between episodes afterwards.
+    pub(crate) fn restore(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
         let bad = |why: String| EnvError::Backend(format!("insertion env snapshot: {why}"));
         let format = state.get("format").and_then(|f| f.as_str());
-        if format != Some(SNAPSHOT_FORMAT) {
+        if !format.is_some_and(|f| SNAPSHOT_FORMATS.contains(&f)) {
             return Err(bad(format!(
-                "format {format:?}, this build reads {SNAPSHOT_FORMAT}"
+                "format {format:?}, this build reads {}",
+                SNAPSHOT_FORMATS.join(" or ")
             )));
         }
         let episode = state
@@ -400,5 +363,234 @@ impl Environment for LocalInsertionEnv {
         self.step = 0;
         self.last_summary = None;
         Ok(())
+    }
+}
+
+pub struct LocalInsertionEnv {
+    core: InsertionCore,
+    controller: Controller,
+    robot: SimRobot,
+}
+
+/// Format tag of [`LocalInsertionEnv`]'s snapshot.
+const SNAPSHOT_FORMAT: &str = "local-insertion-env/1";
+
+impl LocalInsertionEnv {
+    pub fn new(
+        task: TaskConfig,
+        controller_cfg: &ControllerConfig,
+        reward_cfg: RewardConfig,
+        modular: ModularLearning,
+        subgoals: Box<dyn SubgoalPolicy + Send>,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let sim = sim::Sim::new(&task, seed)?;
+        let goal = sim.target_pose();
+        let mut robot = SimRobot::from_sim(sim);
+        let mut controller = Controller::new(controller_cfg);
+        controller
+            .attach(&mut robot)
+            .map_err(|e| anyhow::anyhow!("attaching the controller to the simulator: {e}"))?;
+        Ok(Self {
+            core: InsertionCore::new(task, reward_cfg, modular, subgoals, goal),
+            controller,
+            robot,
+        })
+    }
+
+    pub fn task(&self) -> &TaskConfig {
+        &self.core.task
+    }
+
+    pub fn modular(&self) -> &ModularLearning {
+        &self.core.modular
+    }
+
+    /// The summary of the episode that ended with the last step, if it did.
+    pub fn last_episode(&self) -> Option<&EpisodeSummary> {
+        self.core.last_summary()
+    }
+
+    pub fn last_reward_terms(&self) -> Option<&RewardTerms> {
+        self.core.last_terms()
+    }
+
+    /// Episodes started so far (the controller's episode id of the current one).
+    pub fn episodes(&self) -> u64 {
+        self.core.episode
+    }
+
+    /// Evaluation mode (`learner eval`): while on, finished episodes leave Algorithm 1's flag,
+    /// counter and frozen parameters as they are, so every trial uses the same DMP parameters
+    /// (the frozen ones if set, else the first action's).
+    pub fn set_evaluation(&mut self, on: bool) {
+        self.core.evaluation = on;
+    }
+
+    /// Replaces the start-pose distribution. It takes effect at the next seeded `reset`, which
+    /// builds a fresh simulator from the task (an unseeded reset keeps the current simulator
+    /// and its distribution).
+    pub fn set_start_distribution(&mut self, start: StartDistribution) {
+        self.core.task.start = start;
+    }
+
+    /// The action (in [-1, 1]) of the nominal controller: zero motion offset, the base gains,
+    /// selection matrix `selection` (1 = position control), DMP parameters 0.
+    pub fn nominal_action(&self, selection: &[f64; 6]) -> Vec<f64> {
+        nominal_action(self.core.act_spec.dim(), selection)
+    }
+
+    pub fn sim(&self) -> &sim::Sim {
+        self.robot.sim()
+    }
+}
+
+impl Environment for LocalInsertionEnv {
+    fn name(&self) -> &str {
+        &self.core.task.name
+    }
+
+    fn observation_spec(&self) -> &BoxSpec {
+        &self.core.obs_spec
+    }
+
+    fn action_spec(&self) -> &BoxSpec {
+        &self.core.act_spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
+        check_shapes(self, None, obs)?;
+        if let Some(seed) = seed {
+            // A fresh simulator reseeds every random stream (start poses, sensor noise).
+            let sim = sim::Sim::new(&self.core.task, seed)
+                .map_err(|e| EnvError::Backend(e.to_string()))?;
+            self.robot = SimRobot::from_sim(sim);
+        }
+        let start = self.robot.sim_mut().sample_start_pose();
+        let backend = |e: controller_rt::RobotError| EnvError::Backend(e.to_string());
+        match self
+            .controller
+            .reset(&start, &mut self.robot)
+            .map_err(backend)?
+        {
+            ReplyCode::Ok => {}
+            other => {
+                return Err(EnvError::Backend(format!(
+                    "controller reset answered {other}"
+                )));
+            }
+        }
+        let episode = self.core.next_episode();
+        match self.controller.start_episode(episode, true) {
+            ReplyCode::Ok => {}
+            other => return Err(EnvError::Backend(format!("start episode answered {other}"))),
+        }
+        let first = self.controller.take_observation();
+        self.core.begin_episode(&start, first, obs)
+    }
+
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Transition, EnvError> {
+        check_shapes(self, Some(action), obs)?;
+        if !self.core.running {
+            return Err(EnvError::NotRunning);
+        }
+        let a = self.core.action_message(action)?;
+        let (o, _applied) = self
+            .controller
+            .step_action(&a, &mut self.robot)
+            .map_err(|e| EnvError::Backend(e.to_string()))?;
+        let seated = self.robot.sim().sensors().truth.seated;
+        let (t, end) = self.core.after_step(o, seated, obs)?;
+        if end.is_some() {
+            self.controller.stop_episode();
+        }
+        Ok(t)
+    }
+
+    /// Algorithm 1's state (flag, failure counter, frozen DMP parameters, releases) and the
+    /// episode counter, as JSON. The simulator's mid-episode state is not part of it: after a
+    /// restore the environment is between episodes, and a resumed run starts a new episode
+    /// (use [`crate::insertion::build::resume_latest`], which makes the trainer reset). The IL
+    /// agent's fine-tuned skill policy is not saved either: it is re-fine-tuned on the adapted
+    /// profile at the next episode start, warm-started from the base-task policy.
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        self.core.snapshot(SNAPSHOT_FORMAT)
+    }
+
+    /// Restores [`Environment::snapshot`]'s state (also one an [`IpcInsertionEnv`] wrote).
+    /// Algorithm 1's settings (kappa, end-to-end) stay this run's configured ones; only its
+    /// state comes from the snapshot.
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.core.restore(state)
+    }
+}
+
+/// The insertion environment of a learner config: `local` or `ipc` (the `env` key).
+pub enum InsertionEnv {
+    Local(Box<LocalInsertionEnv>),
+    Ipc(Box<IpcInsertionEnv>),
+}
+
+macro_rules! both {
+    ($self:expr, $e:ident => $body:expr) => {
+        match $self {
+            InsertionEnv::Local($e) => $body,
+            InsertionEnv::Ipc($e) => $body,
+        }
+    };
+}
+
+impl InsertionEnv {
+    pub fn task(&self) -> &TaskConfig {
+        both!(self, e => e.task())
+    }
+    pub fn modular(&self) -> &ModularLearning {
+        both!(self, e => e.modular())
+    }
+    /// The summary of the episode that ended with the last step, if it did.
+    pub fn last_episode(&self) -> Option<&EpisodeSummary> {
+        both!(self, e => e.last_episode())
+    }
+    pub fn last_reward_terms(&self) -> Option<&RewardTerms> {
+        both!(self, e => e.last_reward_terms())
+    }
+    pub fn episodes(&self) -> u64 {
+        both!(self, e => e.episodes())
+    }
+    /// See [`LocalInsertionEnv::set_evaluation`].
+    pub fn set_evaluation(&mut self, on: bool) {
+        both!(self, e => e.set_evaluation(on))
+    }
+    /// See [`LocalInsertionEnv::set_start_distribution`].
+    pub fn set_start_distribution(&mut self, start: StartDistribution) {
+        both!(self, e => e.set_start_distribution(start))
+    }
+    /// See [`nominal_action`].
+    pub fn nominal_action(&self, selection: &[f64; 6]) -> Vec<f64> {
+        both!(self, e => e.nominal_action(selection))
+    }
+}
+
+impl Environment for InsertionEnv {
+    fn name(&self) -> &str {
+        both!(self, e => e.name())
+    }
+    fn observation_spec(&self) -> &BoxSpec {
+        both!(self, e => e.observation_spec())
+    }
+    fn action_spec(&self) -> &BoxSpec {
+        both!(self, e => e.action_spec())
+    }
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
+        both!(self, e => e.reset(seed, obs))
+    }
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Transition, EnvError> {
+        both!(self, e => e.step(action, obs))
+    }
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        both!(self, e => e.snapshot())
+    }
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        both!(self, e => e.restore(state))
     }
 }

@@ -16,8 +16,8 @@
 //! During evaluation Algorithm 1's state is not updated: the DMP parameters are the frozen ones
 //! if the checkpoint has them, else the deterministic action's at each trial's first step.
 
-use super::build::{build_env, method_name};
-use super::env::{EpisodeEnd, LocalInsertionEnv};
+use super::build::{build_insertion_env, method_name};
+use super::env::{EpisodeEnd, InsertionEnv};
 use super::modular::DMP_PARAMS;
 use crate::env::Environment;
 use crate::sac::{Sac, Trainer, checkpoint};
@@ -103,7 +103,7 @@ impl GroupResult {
 /// restored afterwards.
 pub fn evaluate_groups(
     agent: &mut Sac,
-    env: &mut LocalInsertionEnv,
+    env: &mut InsertionEnv,
     trials: u32,
     seed: u64,
 ) -> anyhow::Result<Vec<GroupResult>> {
@@ -255,7 +255,8 @@ impl EvalReport {
 
 /// Evaluates the newest checkpoint of the run directory `run`: reads its resolved
 /// `config.toml` and `controller.toml`, rebuilds the environment and IL agent with
-/// [`build_env`], loads the checkpoint (which restores Algorithm 1's state) and runs
+/// [`build_insertion_env`] (the run's `env`: an `ipc` run is evaluated through its daemon, which
+/// must be running), loads the checkpoint (which restores Algorithm 1's state) and runs
 /// [`evaluate_groups`].
 pub fn evaluate_run(run: &Path, trials: u32, seed: u64) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
@@ -264,9 +265,10 @@ pub fn evaluate_run(run: &Path, trials: u32, seed: u64) -> anyhow::Result<EvalRe
     let root = run.join("checkpoints");
     let dir = checkpoint::latest(&root)?
         .with_context(|| format!("no checkpoint under {}", root.display()))?;
-    let env = build_env(&cfg, &controller_cfg)?;
+    let env = build_insertion_env(&cfg, &controller_cfg)?;
     let uses_dmp = env.action_spec().dim() > shared::messages::CONTROLLER_ACTION_DIM;
-    let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
+    let sac = super::build::resolve_sac_config(&cfg, &env)?;
+    let mut trainer = Trainer::new(env, &sac, cfg.seed);
     trainer
         .load_checkpoint(&dir)
         .with_context(|| format!("loading {}", dir.display()))?;

@@ -1,12 +1,22 @@
 //! The IL agent of Figure 1 as a [`SubgoalPolicy`]: ADMP (and its ablations) and DEMO.
 //!
 //! - ADMP: the base task's demonstrations are fitted once, one 6-DoF DMP each, and the HGCIL
-//!   skill policy is trained once on the base profile. At the start of every episode the DMPs
-//!   are rolled out from the episode's start pose to the new task's goal with the 12 DMP
-//!   parameters in force (C_t and delta-omega, masked by the ablation variant); the rollouts are
-//!   the adapted profile P_(n), on which the skill policy is fine-tuned for a bounded number of
-//!   steps (warm start). While Algorithm 1 keeps the parameters frozen and the profile would not
-//!   change by more than the rollout's own resolution, the fine-tuning is skipped.
+//!   skill policy is trained once on the base profile. For the DMP parameters in force (C_t and
+//!   delta-omega, masked by the ablation variant) the adapted profile P_(n) is every
+//!   demonstration's DMP rolled out to the new task's goal from that demonstration's own start,
+//!   carried over rigidly (its pose relative to the base goal, re-expressed relative to the new
+//!   goal). The skill policy is then fine-tuned on P_(n) for a bounded number of steps, always
+//!   warm-started from the base-task policy, so the policy in force depends only on the goal and
+//!   the parameters, never on the order of the episodes before. An unchanged (goal, parameters)
+//!   pair, as while Algorithm 1 keeps them frozen, reuses the fine-tuned policy.
+//!
+//!   Why the demonstrations' starts and not the episode's: P_(n) is the training set of a
+//!   goal-conditioned policy that must bring any start to the goal. Rolling every DMP out from
+//!   one episode start collapses it onto a single path, and a DMP started far from its
+//!   demonstration's start carries that offset well into the insertion phase (measured on l-a1
+//!   with S = 1: following such rollouts collides in 8 of 10 episodes, the policy fine-tuned on
+//!   them in 10 of 10, while the base policy succeeds in 6 of 10). The episode's start still
+//!   matters where it should: the skill policy is queried from the current pose every step.
 //! - DEMO: the skill policy trained on demonstrations of the new task itself; no adaptation.
 
 use super::modular::DMP_PARAMS;
@@ -53,7 +63,17 @@ fn train_options(hgcil: &HgcilConfig, seed: u64) -> TrainOptions {
 pub struct AdmpAgent {
     admp: Admp,
     variant: Variant,
+    /// Each base demonstration's start relative to its own end (the base goal).
+    relative_starts: Vec<Pose>,
+    /// The skill policy trained on the base profile; never modified.
+    base: SkillPolicy,
+    /// The policy in force: `base` fine-tuned on the adapted profile of `adapted_for`.
     policy: SkillPolicy,
+    adapted_for: Option<(Pose, [f64; DMP_PARAMS])>,
+    /// The previous policy in force and its key: an episode adapts twice (at its reset, with
+    /// the parameters in force then, and at its first step, with the agent's), so two entries
+    /// keep the frozen case from re-fine-tuning every episode.
+    previous: Option<((Pose, [f64; DMP_PARAMS]), SkillPolicy)>,
     hgcil: HgcilConfig,
     seed: u64,
     episodes: u64,
@@ -73,12 +93,23 @@ impl AdmpAgent {
             .iter()
             .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
-        let policy = SkillPolicy::train(PolicyKind::Hgcil, &profile, &train_options(hgcil, seed))
+        let base = SkillPolicy::train(PolicyKind::Hgcil, &profile, &train_options(hgcil, seed))
             .context("training the skill policy on the base profile")?;
+        let relative_starts = base_demos
+            .iter()
+            .map(|d| {
+                let (first, last) = (d.poses[0], d.poses[d.poses.len() - 1]);
+                last.inverse().compose(&first)
+            })
+            .collect();
         Ok(Self {
             admp,
             variant,
-            policy,
+            relative_starts,
+            policy: base.duplicate()?,
+            base,
+            adapted_for: None,
+            previous: None,
             hgcil: hgcil.clone(),
             seed,
             episodes: 0,
@@ -98,29 +129,48 @@ impl SubgoalPolicy for AdmpAgent {
 
     fn begin_episode(
         &mut self,
-        start: &Pose,
+        _start: &Pose,
         goal: &Pose,
         dmp_params: &[f64; DMP_PARAMS],
     ) -> anyhow::Result<()> {
         self.episodes += 1;
         let params = AdmpParams::from_action(dmp_params);
-        let rollouts = self
-            .admp
-            .adapt(*start, *goal, &params, self.variant, |_| {})
-            .context("adapting the DMPs")?;
+        let masked = params.masked(self.variant).to_action();
+        let key = (*goal, masked);
+        if self.adapted_for == Some(key) {
+            return Ok(());
+        }
+        if self.previous.as_ref().is_some_and(|(k, _)| *k == key) {
+            let (k, policy) = self.previous.take().expect("checked above");
+            let current = std::mem::replace(&mut self.policy, policy);
+            if let Some(old_key) = self.adapted_for.replace(k) {
+                self.previous = Some((old_key, current));
+            }
+            return Ok(());
+        }
         let n = self.hgcil.profile_len as usize;
-        let profile: Vec<Vec<Pose>> = rollouts
-            .iter()
-            .map(|r| crate::demos::resample(&r.times, &r.poses, n))
-            .collect();
-        self.policy
-            .finetune(
-                &profile,
-                self.hgcil.finetune_steps,
-                &self.hgcil,
-                self.seed.wrapping_add(self.episodes),
-            )
+        let mut profile = Vec::with_capacity(self.admp.dmps.len());
+        for (dmp, rel) in self.admp.dmps.iter().zip(&self.relative_starts) {
+            let start = goal.compose(rel);
+            let o = crate::dmp::rollout_options(
+                dmp,
+                start,
+                *goal,
+                &params,
+                self.variant,
+                &self.admp.scales,
+            );
+            let r = dmp.rollout(&o).context("adapting the DMPs")?;
+            profile.push(crate::demos::resample(&r.times, &r.poses, n));
+        }
+        let mut policy = self.base.duplicate()?;
+        policy
+            .finetune(&profile, self.hgcil.finetune_steps, &self.hgcil, self.seed)
             .context("fine-tuning the skill policy on the adapted profile")?;
+        let current = std::mem::replace(&mut self.policy, policy);
+        if let Some(old_key) = self.adapted_for.replace(key) {
+            self.previous = Some((old_key, current));
+        }
         Ok(())
     }
 

@@ -2,22 +2,30 @@
 //!
 //! `r(s) = w1 M(||p_e / p_max||_{1,2}) + w2 M(||f_e / f_max||_{1,2}) + gamma`
 //!
-//! with the l1,2 norm `||z||_{1,2} = 0.5 ||z||^2 + sqrt(alpha + ||z||^2)` (Levine et al. 2016),
-//! `f_e = f_g - f`, and `gamma` = +100 on success, -50 on excessive force, 0 otherwise.
+//! with `f_e = f_g - f` and `gamma` = +100 on success, -50 on excessive force, 0 otherwise.
 //!
-//! The paper's `M` "linearly maps x to [1, 0]". We map the norm's value at zero error,
-//! `sqrt(alpha)`, to 1 and its value when every normalised component is 1 (each error at its
-//! maximum), `0.5 n + sqrt(alpha + n)` for an n-vector, to 0, and clamp to [0, 1]: each shaping
-//! term lies in [0, w] and is largest at zero error. Errors beyond the maxima all score 0, so the
-//! shaping cannot outweigh the success bonus.
+//! The l1,2 norm (`reward.norm`): eq. 7's text prints `0.5 ||z||^2 + sqrt(alpha + ||z||^2)`, but
+//! the norm of Levine et al. (2016) that it cites, and the one in the co-author's public
+//! controller code, is `0.5 ||z||^2 + log(alpha + ||z||^2)`. We default to the log form: once
+//! normalised by `p_max` (5 cm, 45 deg) the sqrt form is nearly flat near the goal (an error of
+//! 19 mm still scores 0.92 of the maximum, 2 mm 0.99), and SAC learned to hover a couple of
+//! centimetres from the hole; the log form scores 19 mm at 0.41 and 2 mm at 0.69, a gradient
+//! all the way in. `norm = "sqrt"` restores the printed form.
 //!
-//! One addition to eq. 7: a constant `step_penalty` c is subtracted every step, so a step is worth
-//! [-c, w1 + w2 - c] plus gamma. With eq. 7's non-negative shaping alone and gamma = 0.99,
-//! hovering next to the hole (up to 100 (w1 + w2) = 135 discounted) out-earns finishing (+100);
-//! with too large a penalty, crashing early (-50) out-earns hovering far away. The default
-//! c = 0.45 orders them: success > hovering near > hovering far > collision.
+//! The paper's `M` "linearly maps x to [1, 0]". We map the norm's value at zero error to 1 and its
+//! value when every normalised component is 1 (each error at its maximum) to 0, and clamp to
+//! [0, 1]: each shaping term lies in [0, w] and is largest at zero error.
+//!
+//! Two additions to eq. 7:
+//! - on success gamma also gets `success_time_bonus * (1 - step / episode_steps)` (the
+//!   co-author's code: 100 + 100 (1 - step/steps)), so finishing early beats approaching slowly;
+//! - a constant `step_penalty` c is subtracted every step, so a step is worth [-c, w1 + w2 - c]
+//!   plus gamma. With eq. 7's non-negative shaping alone and gamma = 0.99, hovering next to the
+//!   hole (up to 100 (w1 + w2) = 135 discounted) out-earns a late finish (+100); with too large
+//!   a penalty, crashing early (-50) out-earns hovering far away. The default c = 0.45 orders
+//!   them: success > hovering near > hovering far > collision.
 
-use shared::config::RewardConfig;
+use shared::config::{NormKind, RewardConfig};
 
 /// How a step ended, as far as the reward is concerned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,16 +36,23 @@ pub enum Outcome {
     Collision,
 }
 
+/// The l1,2 norm of a vector, as a function of its squared Euclidean length.
+fn l12_of_squared(sq: f64, alpha: f64, kind: NormKind) -> f64 {
+    match kind {
+        NormKind::Log => 0.5 * sq + (alpha + sq).ln(),
+        NormKind::Sqrt => 0.5 * sq + (alpha + sq).sqrt(),
+    }
+}
+
 /// The l1,2 norm of a vector.
-pub fn l12_norm(z: &[f64], alpha: f64) -> f64 {
-    let sq: f64 = z.iter().map(|v| v * v).sum();
-    0.5 * sq + (alpha + sq).sqrt()
+pub fn l12_norm(z: &[f64], alpha: f64, kind: NormKind) -> f64 {
+    l12_of_squared(z.iter().map(|v| v * v).sum(), alpha, kind)
 }
 
 /// `M` of eq. 7 for an n-dimensional normalised error (see the module docs).
-pub fn map_unit(norm: f64, n: usize, alpha: f64) -> f64 {
-    let best = alpha.sqrt();
-    let worst = 0.5 * n as f64 + (alpha + n as f64).sqrt();
+pub fn map_unit(norm: f64, n: usize, alpha: f64, kind: NormKind) -> f64 {
+    let best = l12_of_squared(0.0, alpha, kind);
+    let worst = l12_of_squared(n as f64, alpha, kind);
     (1.0 - (norm - best) / (worst - best)).clamp(0.0, 1.0)
 }
 
@@ -58,28 +73,34 @@ impl RewardTerms {
 }
 
 /// Eq. 7. `pose_error` is `p_goal - p` (translation m, rotation vector rad); `force_error` is
-/// `f_g - f` (N, Nm).
+/// `f_g - f` (N, Nm); `progress` is the fraction of the episode's steps used, in [0, 1].
 pub fn reward(
     config: &RewardConfig,
     pose_error: &[f64; 6],
     force_error: &[f64; 6],
     outcome: Outcome,
+    progress: f64,
 ) -> RewardTerms {
+    let (alpha, kind) = (config.l12_alpha, config.norm);
     let normalise =
         |e: &[f64; 6], max: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|i| e[i] / max[i]) };
     let pose = map_unit(
-        l12_norm(&normalise(pose_error, &config.pose_max), config.l12_alpha),
+        l12_norm(&normalise(pose_error, &config.pose_max), alpha, kind),
         6,
-        config.l12_alpha,
+        alpha,
+        kind,
     );
     let force = map_unit(
-        l12_norm(&normalise(force_error, &config.force_max), config.l12_alpha),
+        l12_norm(&normalise(force_error, &config.force_max), alpha, kind),
         6,
-        config.l12_alpha,
+        alpha,
+        kind,
     );
     let bonus = match outcome {
         Outcome::Running => 0.0,
-        Outcome::Success => config.success_reward,
+        Outcome::Success => {
+            config.success_reward + config.success_time_bonus * (1.0 - progress.clamp(0.0, 1.0))
+        }
         Outcome::Collision => config.collision_reward,
     };
     RewardTerms {
@@ -97,19 +118,25 @@ mod tests {
     #[test]
     fn l12_norm_matches_its_formula() {
         let z = [0.3, -0.4, 0.0];
-        assert!((l12_norm(&z, 1e-5) - (0.5 * 0.25 + (1e-5f64 + 0.25).sqrt())).abs() < 1e-15);
+        let sqrt = l12_norm(&z, 1e-5, NormKind::Sqrt);
+        assert!((sqrt - (0.5 * 0.25 + (1e-5f64 + 0.25).sqrt())).abs() < 1e-15);
+        let log = l12_norm(&z, 1e-5, NormKind::Log);
+        assert!((log - (0.5 * 0.25 + (1e-5f64 + 0.25).ln())).abs() < 1e-15);
     }
 
     #[test]
     fn zero_error_gives_full_shaping_and_max_error_none() {
         let c = RewardConfig::default();
-        let r = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running);
+        let r = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running, 0.0);
         assert!((r.pose - c.pose_weight).abs() < 1e-12);
         assert!((r.force - c.force_weight).abs() < 1e-12);
-        let r = reward(&c, &c.pose_max, &c.force_max, Outcome::Running);
+        let r = reward(&c, &c.pose_max, &c.force_max, Outcome::Running, 0.0);
         assert!(r.pose.abs() < 1e-12 && r.force.abs() < 1e-12, "{r:?}");
         let huge = c.pose_max.map(|m| 10.0 * m);
-        assert_eq!(reward(&c, &huge, &[0.0; 6], Outcome::Running).pose, 0.0);
+        assert_eq!(
+            reward(&c, &huge, &[0.0; 6], Outcome::Running, 0.0).pose,
+            0.0
+        );
     }
 
     #[test]
@@ -117,8 +144,8 @@ mod tests {
         let c = RewardConfig::default();
         let gamma = shared::config::SacConfig::default().gamma;
         let horizon = 1.0 / (1.0 - gamma);
-        let best = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running).total();
-        let worst = reward(&c, &c.pose_max, &c.force_max, Outcome::Running).total();
+        let best = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Running, 0.0).total();
+        let worst = reward(&c, &c.pose_max, &c.force_max, Outcome::Running, 0.0).total();
         assert!(
             best * horizon < c.success_reward,
             "hovering at the goal pays {}",
@@ -133,12 +160,46 @@ mod tests {
     }
 
     #[test]
+    fn log_norm_keeps_a_gradient_near_the_goal() {
+        let log = RewardConfig::default();
+        let sqrt = RewardConfig {
+            norm: NormKind::Sqrt,
+            ..RewardConfig::default()
+        };
+        let pose = |c: &RewardConfig, mm: f64| {
+            reward(
+                c,
+                &[mm * 1e-3, 0.0, 0.0, 0.0, 0.0, 0.0],
+                &[0.0; 6],
+                Outcome::Running,
+                0.0,
+            )
+            .pose
+        };
+        // From 19 mm (hovering at the hole) to 2 mm (inside the success tolerance):
+        let gain_log = pose(&log, 2.0) - pose(&log, 19.0);
+        let gain_sqrt = pose(&sqrt, 2.0) - pose(&sqrt, 19.0);
+        assert!(gain_log > 0.2, "log form gains only {gain_log}");
+        assert!(gain_sqrt < 0.1, "sqrt form gains {gain_sqrt}");
+        assert!(
+            (pose(&log, 19.0) - 0.41).abs() < 0.01,
+            "{}",
+            pose(&log, 19.0)
+        );
+        assert!(
+            (pose(&sqrt, 19.0) - 0.92).abs() < 0.01,
+            "{}",
+            pose(&sqrt, 19.0)
+        );
+    }
+
+    #[test]
     fn shaping_decreases_with_error() {
         let c = RewardConfig::default();
         let mut last = f64::INFINITY;
         for k in 0..20 {
             let e = [0.002 * k as f64, 0.0, 0.0, 0.0, 0.0, 0.0];
-            let r = reward(&c, &e, &[0.0; 6], Outcome::Running).pose;
+            let r = reward(&c, &e, &[0.0; 6], Outcome::Running, 0.0).pose;
             assert!(r < last, "not decreasing at {k}: {r} >= {last}");
             last = r;
         }
@@ -148,14 +209,22 @@ mod tests {
     fn bonus_terms() {
         let c = RewardConfig::default();
         assert_eq!(
-            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success).bonus,
+            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success, 0.0).bonus,
+            100.0 + c.success_time_bonus
+        );
+        assert_eq!(
+            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success, 1.0).bonus,
             100.0
         );
         assert_eq!(
-            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Collision).bonus,
+            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success, 0.75).bonus,
+            100.0 + 0.25 * c.success_time_bonus
+        );
+        assert_eq!(
+            reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Collision, 0.0).bonus,
             -50.0
         );
-        let r = reward(&c, &[0.01; 6], &[1.0; 6], Outcome::Success);
-        assert!((r.total() - (r.pose + r.force + 100.0 - c.step_penalty)).abs() < 1e-12);
+        let r = reward(&c, &[0.01; 6], &[1.0; 6], Outcome::Success, 0.0);
+        assert!((r.total() - (r.pose + r.force + r.bonus - c.step_penalty)).abs() < 1e-12);
     }
 }

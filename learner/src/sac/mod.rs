@@ -95,7 +95,10 @@ impl Sac {
         let hidden: Vec<i64> = cfg.hidden.iter().map(|&h| i64::from(h)).collect();
         let (o, a) = (obs_dim as i64, act_dim as i64);
         let mut init = Stream::new(seed, streams::INIT);
-        let actor = Actor::new(device, o, a, &hidden, &mut init);
+        let mut actor = Actor::new(device, o, a, &hidden, &mut init);
+        if cfg.has_prior() {
+            actor.set_prior(&cfg.initial_action, &cfg.initial_std);
+        }
         let critic = TwinCritic::new(device, o, a, &hidden, &mut init, true);
         let critic_target = TwinCritic::new(device, o, a, &hidden, &mut init, false);
         critic_target.copy_from(&critic);

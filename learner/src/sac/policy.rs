@@ -106,6 +106,33 @@ impl Actor {
         self.act_dim
     }
 
+    /// Makes the untrained actor output about `mean` (tanh space, each clamped to +-0.95) with
+    /// pre-squash standard deviation `std` (one value for all dimensions, or one each) for any
+    /// state: the head's weights shrink by 100 so the hidden features barely move the output,
+    /// and its biases carry the prior. Either part may be left as initialised (empty).
+    pub fn set_prior(&mut self, mean: &[f64], std: &[f64]) {
+        let a = self.act_dim as usize;
+        let (w, b) = &mut self.head;
+        tch::no_grad(|| {
+            let _ = w.g_mul_scalar_(0.01);
+            if mean.len() == a {
+                let mu: Vec<f32> = mean
+                    .iter()
+                    .map(|m| m.clamp(-0.95, 0.95).atanh() as f32)
+                    .collect();
+                let src = Tensor::from_slice(&mu).to_device(b.device());
+                b.narrow(0, 0, a as i64).copy_(&src);
+            }
+            if std.len() == 1 || std.len() == a {
+                let log_std: Vec<f32> = (0..a)
+                    .map(|i| std[i.min(std.len() - 1)].ln() as f32)
+                    .collect();
+                let src = Tensor::from_slice(&log_std).to_device(b.device());
+                b.narrow(0, a as i64, a as i64).copy_(&src);
+            }
+        });
+    }
+
     /// Mean and clamped log standard deviation of u, each `[batch, |A|]`.
     pub fn forward(&self, obs: &Tensor) -> (Tensor, Tensor) {
         let mut x = obs.shallow_clone();

@@ -86,7 +86,7 @@ impl<E: Environment> Trainer<E> {
             self.counters.episode_return = 0.0;
         }
         let cfg = &self.agent.cfg;
-        if self.counters.steps < cfg.learning_starts {
+        if self.counters.steps < cfg.learning_starts && !cfg.has_prior() {
             for a in &mut self.action {
                 *a = self.explore_rng.uniform(-1.0, 1.0);
             }

@@ -56,6 +56,114 @@ pub struct LearnerConfig {
     pub hgcil: HgcilConfig,
     pub reward: RewardConfig,
     pub modular: ModularConfig,
+    pub exploration: ExplorationConfig,
+    /// How `env = "ipc"` talks to controller-rt.
+    pub ipc: IpcConfig,
+}
+
+/// How the daemon paces an episode of the `ipc` environment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum IpcMode {
+    /// Each action runs its 25 control ticks at once (simulator backend only): training is not
+    /// bound to the wall clock.
+    #[default]
+    Lockstep,
+    /// The daemon's 500 Hz loop runs on the wall clock and the learner keeps up at 20 Hz (any
+    /// backend; the only mode of a real arm).
+    Realtime,
+}
+
+/// The `ipc` environment: the controller-rt daemon over iceoryx2 (docs/learning.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IpcConfig {
+    pub mode: IpcMode,
+    /// How long to wait for a controller-rt to serve the instance before giving up, s.
+    pub connect_timeout_s: f64,
+    /// Answer time of one command (reset, start, stop, status), s.
+    pub command_timeout_s: f64,
+    /// Wait for the observation of one action, s (real time: 50 ms are expected).
+    pub step_timeout_s: f64,
+    /// A reset on a robot that cannot teleport moves at the reset speeds; it must reach `Idle`
+    /// within this, s.
+    pub reset_timeout_s: f64,
+    /// On a real arm a reset first rises this far above the higher of the current and the start
+    /// pose before it moves to the start, m.
+    pub retract_m: f64,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            mode: IpcMode::Lockstep,
+            connect_timeout_s: 2.0,
+            command_timeout_s: 5.0,
+            step_timeout_s: 2.0,
+            reset_timeout_s: 30.0,
+            retract_m: 0.02,
+        }
+    }
+}
+
+impl Validate for IpcConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.range("connect_timeout_s", self.connect_timeout_s, 0.0, 3600.0);
+        v.range("command_timeout_s", self.command_timeout_s, 0.01, 3600.0);
+        v.range("step_timeout_s", self.step_timeout_s, 0.06, 3600.0);
+        v.range("reset_timeout_s", self.reset_timeout_s, 0.01, 3600.0);
+        v.range("retract_m", self.retract_m, 0.0, 0.5);
+    }
+}
+
+/// Where SAC's exploration starts on the insertion task (our addition; docs/learning.md).
+///
+/// Stable-Baselines3 starts from a policy whose actions are nearly uniform in [-1, 1]: on this
+/// action space that is a random selection matrix, random gains and a random motion offset of up
+/// to 0.1 m/s, which parks the arm centimetres off its subgoal (measured on l-a2: no success in
+/// 20 episodes at pre-squash std 0.5, and 20,000-step runs that wander 30 cm away). Starting at
+/// a nominal controller (position control at the base gains, zero offset, DMP parameters 0) with
+/// a small std keeps the first episodes where the IL agent's subgoals lead (25% successes at
+/// std 0.2); SAC's entropy tuning takes it from there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExplorationConfig {
+    /// Start SAC at the nominal controller; false: SB3's initialisation.
+    pub from_nominal: bool,
+    /// Selection matrix S of the nominal controller, per axis in [0, 1] (1 = position control).
+    pub nominal_selection: [f64; 6],
+    /// Standard deviation of the initial policy's pre-squash Gaussian on the 14 controller
+    /// dimensions: small, so the nominal controller is what the first episodes run.
+    pub initial_std: f64,
+    /// The same on the 12 DMP dimensions: wide, because the DMP parameters are what must
+    /// change for a new task (A1's trajectory unchanged jams on A2: measured with the nominal
+    /// controller, 1 success in 12 at parameters near 0, 13 in 40 with uniform parameters).
+    pub initial_dmp_std: f64,
+}
+
+impl Default for ExplorationConfig {
+    fn default() -> Self {
+        Self {
+            from_nominal: true,
+            nominal_selection: [0.95; 6],
+            initial_std: 0.2,
+            initial_dmp_std: 1.0,
+        }
+    }
+}
+
+impl Validate for ExplorationConfig {
+    fn validate(&self, v: &mut Validator) {
+        for (i, s) in self.nominal_selection.iter().enumerate() {
+            v.check(
+                s.is_finite() && (0.0..=1.0).contains(s),
+                "nominal_selection",
+                || format!("component {i} = {s} is outside [0, 1]"),
+            );
+        }
+        v.range("initial_std", self.initial_std, 1e-4, 10.0);
+        v.range("initial_dmp_std", self.initial_dmp_std, 1e-4, 10.0);
+    }
 }
 
 /// Soft Actor-Critic; defaults as Stable-Baselines3's SAC.
@@ -78,6 +186,15 @@ pub struct SacConfig {
     pub target_entropy: Option<f64>,
     /// Use CUDA when available.
     pub cuda: bool,
+    /// Where the policy starts: the mean action (each in [-1, 1], clamped to +-0.95 so its
+    /// pre-squash value stays finite) of the untrained actor. Empty: Stable-Baselines3's
+    /// initialisation (mean near 0). When set, or when `initial_std` is, the actor's output layer
+    /// starts with weights scaled by 0.01 so the state barely moves it, and the steps before
+    /// `learning_starts` sample this initial policy instead of uniform actions.
+    pub initial_action: Vec<f64>,
+    /// Standard deviation of the untrained actor's pre-squash Gaussian: empty for SB3's (about
+    /// 1), one value for every dimension, or one per dimension.
+    pub initial_std: Vec<f64>,
 }
 
 /// DMP and ADMP (paper eqs. 1-5; DESIGN.md).
@@ -139,8 +256,15 @@ pub struct RewardConfig {
     pub force_max: [f64; 6],
     /// alpha of the l1,2 norm.
     pub l12_alpha: f64,
+    /// Which l1,2 norm shapes the pose and force terms (see [`NormKind`]).
+    pub norm: NormKind,
     /// gamma on success.
     pub success_reward: f64,
+    /// Added to gamma on success, scaled by the unused fraction of the episode:
+    /// `success_time_bonus * (1 - step / episode_steps)` (Beltran-Hernandez et al.'s public
+    /// code; the paper's "+100" is the part that does not depend on time). It makes finishing
+    /// early worth more than approaching slowly.
+    pub success_time_bonus: f64,
     /// gamma on excessive force.
     pub collision_reward: f64,
     /// Subtracted every step (our addition to eq. 7). The shaping terms lie in [0, w1 + w2], so
@@ -179,6 +303,8 @@ impl Default for LearnerConfig {
             hgcil: HgcilConfig::default(),
             reward: RewardConfig::default(),
             modular: ModularConfig::default(),
+            exploration: ExplorationConfig::default(),
+            ipc: IpcConfig::default(),
         }
     }
 }
@@ -198,6 +324,8 @@ impl Default for SacConfig {
             auto_entropy: true,
             target_entropy: None,
             cuda: true,
+            initial_action: Vec::new(),
+            initial_std: Vec::new(),
         }
     }
 }
@@ -245,11 +373,28 @@ impl Default for RewardConfig {
             pose_max: [0.05, 0.05, 0.05, 0.785, 0.785, 0.785],
             force_max: [30.0, 30.0, 30.0, 2.0, 2.0, 2.0],
             l12_alpha: 1e-5,
+            norm: NormKind::Log,
             success_reward: 100.0,
+            success_time_bonus: 100.0,
             collision_reward: -50.0,
             step_penalty: 0.45,
         }
     }
+}
+
+/// The l1,2 norm of eq. 7.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NormKind {
+    /// `0.5 ||z||^2 + log(alpha + ||z||^2)`: the norm of Levine et al. (2016), which the paper
+    /// cites, and of the co-author's public controller code. Its log term keeps a strong gradient
+    /// down to sub-millimetre errors.
+    #[default]
+    Log,
+    /// `0.5 ||z||^2 + sqrt(alpha + ||z||^2)`, as eq. 7's text prints it. Nearly flat within a few
+    /// centimetres of the goal once normalised by `pose_max` (19 mm away still scores 0.92 of
+    /// the maximum), which taught SAC to hover next to the hole (docs/learning.md).
+    Sqrt,
 }
 
 impl Default for ModularConfig {
@@ -271,6 +416,8 @@ impl Validate for LearnerConfig {
         v.nested("hgcil", &self.hgcil);
         v.nested("reward", &self.reward);
         v.nested("modular", &self.modular);
+        v.nested("exploration", &self.exploration);
+        v.nested("ipc", &self.ipc);
     }
 }
 
@@ -280,6 +427,13 @@ fn validate_hidden(v: &mut Validator, field: &str, hidden: &[u32]) {
     });
     for (i, &h) in hidden.iter().enumerate() {
         v.int_range(&format!("{field}[{i}]"), h.into(), 1, 65_536);
+    }
+}
+
+impl SacConfig {
+    /// True if the untrained actor is given a prior (`initial_action` or `initial_std`).
+    pub fn has_prior(&self) -> bool {
+        !self.initial_action.is_empty() || !self.initial_std.is_empty()
     }
 }
 
@@ -306,6 +460,14 @@ impl Validate for SacConfig {
         );
         validate_hidden(v, "hidden", &self.hidden);
         v.int_range("gradient_steps", self.gradient_steps.into(), 1, 1000);
+        for (i, a) in self.initial_action.iter().enumerate() {
+            v.check(
+                a.is_finite() && (-1.0..=1.0).contains(a),
+                "initial_action",
+                || format!("component {i} = {a} is outside [-1, 1]"),
+            );
+        }
+        v.range_each("initial_std", &self.initial_std, 1e-4, 10.0);
         v.range("initial_alpha", self.initial_alpha, 1e-8, 100.0);
         if let Some(t) = self.target_entropy {
             v.range("target_entropy", t, -1000.0, 1000.0);
@@ -356,6 +518,7 @@ impl Validate for RewardConfig {
         v.positive_each("force_max", &self.force_max);
         v.positive("l12_alpha", self.l12_alpha);
         v.range("success_reward", self.success_reward, 0.0, 1e6);
+        v.range("success_time_bonus", self.success_time_bonus, 0.0, 1e6);
         v.range("collision_reward", self.collision_reward, -1e6, 0.0);
         v.range("step_penalty", self.step_penalty, 0.0, 1e6);
     }

@@ -1,0 +1,176 @@
+//! What an experiment reads from a run directory written by `learner train` (and
+//! `learner eval --json`), whichever machine wrote it: whether the run is finished, its episode
+//! log and its evaluation.
+
+use super::spec::{EvalSpec, PlannedRun};
+use crate::insertion::metrics::EpisodeRecord;
+use crate::insertion::run::EpisodeRow;
+use anyhow::Context;
+use serde::Deserialize;
+use shared::config::LearnerConfig;
+use std::path::Path;
+
+/// The learner config a run was started with (written by the experiment before the start).
+pub const RUN_CONFIG: &str = "run-config.toml";
+/// The controller config a run was started with.
+pub const RUN_CONTROLLER: &str = "run-controller.toml";
+/// Output of `learner train` (appended on every start).
+pub const TRAIN_LOG: &str = "train.log";
+/// Output of `learner eval`.
+pub const EVAL_LOG: &str = "eval.log";
+/// Machine-readable evaluation (`learner eval --json`).
+pub const EVAL_JSON: &str = "eval.json";
+
+/// Where a planned run stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunState {
+    /// No run directory (or one without a checkpoint): trains from scratch.
+    New,
+    /// Has a checkpoint but has not reached its steps: resumes.
+    Unfinished,
+    /// `summary.json` reports the planned steps, not interrupted.
+    Finished { steps: u64 },
+    /// The directory holds a different run; it is left alone.
+    Conflict(String),
+}
+
+#[derive(Debug, Deserialize)]
+struct Summary {
+    steps: u64,
+    #[serde(default)]
+    interrupted: bool,
+}
+
+/// The run's config with the steps budget taken out, to compare a run directory with the plan
+/// (a run may be continued to a larger budget).
+fn without_budget(cfg: &LearnerConfig) -> LearnerConfig {
+    LearnerConfig {
+        total_steps: 0,
+        checkpoint_every: 0,
+        ..cfg.clone()
+    }
+}
+
+/// Inspects `dir` for the planned run `run`. The directory's run is compared with the plan by
+/// the config the experiment gave `learner train` (`run-config.toml`), or, in a directory made
+/// otherwise, by train's resolved `config.toml`.
+pub fn inspect(dir: &Path, run: &PlannedRun) -> RunState {
+    let given = dir.join(RUN_CONFIG);
+    let config_path = if given.exists() {
+        given
+    } else {
+        dir.join("config.toml")
+    };
+    if config_path.exists() {
+        match shared::config::load::<LearnerConfig>(&config_path) {
+            Ok(cfg) if without_budget(&cfg) != without_budget(&run.config) => {
+                return RunState::Conflict(format!(
+                    "{} holds a run with a different config than the spec plans for `{}`; \
+                     move it away or use another --out",
+                    dir.display(),
+                    run.name
+                ));
+            }
+            Ok(_) => {}
+            Err(e) => return RunState::Conflict(format!("{e}")),
+        }
+    }
+    let summary = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Summary>(&t).ok());
+    match summary {
+        Some(s) if !s.interrupted && s.steps >= run.config.total_steps => {
+            RunState::Finished { steps: s.steps }
+        }
+        _ if dir.join("checkpoints").exists() => RunState::Unfinished,
+        _ => RunState::New,
+    }
+}
+
+/// One start-pose group of `eval.json` (`learner::insertion::eval::GroupResult`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct EvalGroup {
+    pub group: EvalGroupBounds,
+    pub trials: u32,
+    pub successes: u32,
+    pub collisions: u32,
+    pub mean_success_steps: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct EvalGroupBounds {
+    pub distance_m: [f64; 2],
+    pub pitch_deg: [f64; 2],
+}
+
+/// The fields of `eval.json` (`learner::insertion::eval::EvalReport`) the report uses.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct EvalData {
+    pub checkpoint_steps: u64,
+    pub trials_per_group: u32,
+    pub eval_seed: u64,
+    pub groups: Vec<EvalGroup>,
+}
+
+impl EvalData {
+    pub fn load(path: &Path) -> anyhow::Result<EvalData> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
+
+    /// Whether this evaluation is of the run's final checkpoint with the spec's protocol.
+    pub fn matches(&self, steps: u64, eval: &EvalSpec) -> bool {
+        self.checkpoint_steps == steps
+            && self.trials_per_group == eval.episodes_per_group
+            && self.eval_seed == eval.seed
+    }
+}
+
+/// Whether the run directory holds an evaluation of its `steps`-step checkpoint.
+pub fn has_eval(dir: &Path, steps: u64, eval: &EvalSpec) -> bool {
+    EvalData::load(&dir.join(EVAL_JSON)).is_ok_and(|e| e.matches(steps, eval))
+}
+
+/// A finished run as the report uses it.
+#[derive(Debug, Clone)]
+pub struct RunData {
+    pub run: PlannedRun,
+    /// Episodes ending within the planned budget.
+    pub rows: Vec<EpisodeRow>,
+    pub records: Vec<EpisodeRecord>,
+    /// `None` if not evaluated (or evaluated with another protocol or checkpoint).
+    pub eval: Option<EvalData>,
+}
+
+/// Reads a finished run's `episodes.csv` and, when `eval` is given, its `eval.json`.
+pub fn load_run(
+    dir: &Path,
+    run: &PlannedRun,
+    steps: u64,
+    eval: Option<&EvalSpec>,
+) -> anyhow::Result<RunData> {
+    let csv_path = dir.join("episodes.csv");
+    let mut reader = csv::Reader::from_path(&csv_path)
+        .with_context(|| format!("reading {}", csv_path.display()))?;
+    let mut rows = Vec::new();
+    for (i, row) in reader.deserialize::<EpisodeRow>().enumerate() {
+        let row = row.with_context(|| format!("{}: row {}", csv_path.display(), i + 2))?;
+        if row.end_step <= run.config.total_steps {
+            rows.push(row);
+        }
+    }
+    let records = rows.iter().map(EpisodeRow::record).collect();
+    let eval = match eval {
+        Some(spec) => EvalData::load(&dir.join(EVAL_JSON))
+            .ok()
+            .filter(|e| e.matches(steps, spec)),
+        None => None,
+    };
+    Ok(RunData {
+        run: run.clone(),
+        rows,
+        records,
+        eval,
+    })
+}
