@@ -186,13 +186,14 @@ impl Sac {
             .to_device(self.device);
         let (a_pi, logp_pi) = self.actor.sample(&batch.obs, &noise.get(0));
         let mean_log_prob = logp_pi.mean(Kind::Float).double_value(&[]);
+        let train_actor = self.updates >= self.cfg.actor_delay;
 
         let alpha = if self.cfg.auto_entropy {
             self.alpha()
         } else {
             self.cfg.initial_alpha
         };
-        let alpha_loss = if self.cfg.auto_entropy {
+        let alpha_loss = if self.cfg.auto_entropy && train_actor {
             self.alpha_step(&logp_pi.detach())
         } else {
             0.0
@@ -215,9 +216,14 @@ impl Sac {
         let critic_loss = (q - target.unsqueeze(0)).square().mean(Kind::Float);
         self.critic_opt.backward_step(&critic_loss);
 
-        let q_pi = TwinCritic::min_q(&self.critic.forward_with(&batch.obs, &a_pi, true));
-        let actor_loss = (logp_pi * alpha - q_pi).mean(Kind::Float);
-        self.actor_opt.backward_step(&actor_loss);
+        let actor_loss = if train_actor {
+            let q_pi = TwinCritic::min_q(&self.critic.forward_with(&batch.obs, &a_pi, true));
+            let loss = (logp_pi * alpha - q_pi).mean(Kind::Float);
+            self.actor_opt.backward_step(&loss);
+            loss.double_value(&[])
+        } else {
+            0.0
+        };
 
         polyak_update(
             &self.critic_target.params(),
@@ -227,7 +233,7 @@ impl Sac {
         self.updates += 1;
         UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
+            actor_loss,
             alpha_loss,
             alpha,
             mean_log_prob,
@@ -350,5 +356,44 @@ mod tests {
                 .iter()
                 .all(|p| !p.requires_grad())
         );
+    }
+
+    #[test]
+    fn actor_delay_trains_only_the_critic_first() {
+        let cfg = SacConfig {
+            actor_delay: 2,
+            ..small_cfg()
+        };
+        let mut sac = Sac::new(&cfg, 3, 1, 0);
+        let mut buf = ReplayBuffer::new(64, 3, 1);
+        let mut rng = Stream::new(0, 9);
+        for i in 0..64 {
+            let x = i as f32 / 64.0;
+            buf.push(&[x, -x, 0.5], &[x - 0.5], -x, &[x, x, 0.1], false);
+        }
+        let snapshot = |t: &[Tensor]| -> Vec<Tensor> { t.iter().map(|p| p.copy()).collect() };
+        let max_change = |a: &[Tensor], b: &[Tensor]| -> f64 {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs().max().double_value(&[]))
+                .fold(0.0, f64::max)
+        };
+        let actor0 = snapshot(&sac.actor.trainable());
+        let critic0 = snapshot(&sac.critic.params());
+        for _ in 0..2 {
+            let batch = buf.sample(16, &mut rng, Device::Cpu);
+            let stats = sac.update(&batch);
+            assert_eq!(stats.actor_loss, 0.0);
+        }
+        assert_eq!(max_change(&actor0, &sac.actor.trainable()), 0.0);
+        assert!((sac.alpha() - cfg.initial_alpha).abs() < 1e-7);
+        assert!(max_change(&critic0, &sac.critic.params()) > 0.0);
+        let batch = buf.sample(16, &mut rng, Device::Cpu);
+        sac.update(&batch);
+        assert!(
+            max_change(&actor0, &sac.actor.trainable()) > 0.0,
+            "actor never started"
+        );
+        assert!((sac.alpha() - cfg.initial_alpha).abs() > 0.0);
     }
 }

@@ -186,6 +186,10 @@ pub struct SacConfig {
     pub target_entropy: Option<f64>,
     /// Use CUDA when available.
     pub cuda: bool,
+    /// Gradient updates during which only the critics learn (actor and alpha wait), so the
+    /// actor's first steps follow a critic that has seen data rather than its random
+    /// initialisation. 0: Stable-Baselines3's behaviour.
+    pub actor_delay: u64,
     /// Where the policy starts: the mean action (each in [-1, 1], clamped to +-0.95 so its
     /// pre-squash value stays finite) of the untrained actor. Empty: Stable-Baselines3's
     /// initialisation (mean near 0). When set, or when `initial_std` is, the actor's output layer
@@ -324,6 +328,7 @@ impl Default for SacConfig {
             auto_entropy: true,
             target_entropy: None,
             cuda: true,
+            actor_delay: 0,
             initial_action: Vec::new(),
             initial_std: Vec::new(),
         }

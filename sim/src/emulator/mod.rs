@@ -112,6 +112,7 @@ impl Emulator {
                 reference: sim.target_pose(),
             },
             zero_ft_requested: false,
+            hand: None,
             subscribers: Vec::new(),
         };
         let shared = Arc::new(Shared {
@@ -180,6 +181,21 @@ impl Emulator {
         self.shared
             .robot()
             .trigger_protective_stop("triggered by the test hook");
+    }
+
+    /// The emulated operator's hand: while a freedrive program (`freedrive_mode()`) runs, the
+    /// TCP is pulled to `pose` through the servo model, as a person guiding the arm would;
+    /// `None` lets go. Outside freedrive the hand has no effect.
+    pub fn guide(&self, pose: Option<shared::Pose>) {
+        self.shared.robot().hand = pose;
+    }
+
+    /// Whether a freedrive program is running.
+    pub fn in_freedrive(&self) -> bool {
+        matches!(
+            self.shared.robot().program.as_ref().map(|p| &p.kind),
+            Some(script::ProgramKind::Freedrive)
+        )
     }
 
     /// The current measured TCP pose, base frame.

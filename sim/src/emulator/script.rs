@@ -10,6 +10,10 @@
 //!   commands run once, signal done, and wait for the client's clear (command 0).
 //! - The project's own servo program, header `# insertion-servo v1`
 //!   (`configs/urscript/insertion_servo.script`, see [`InsertionServo`]).
+//! - Any program that calls `freedrive_mode()` (or the older `teach_mode()`): hand guiding. The
+//!   program runs until it is stopped (dashboard `stop`, a new program, a safety stop); while it
+//!   runs the TCP follows the emulated operator's hand ([`crate::emulator::Emulator::guide`]) and
+//!   otherwise stays where it is, like an arm in freedrive that nobody touches.
 //!
 //! Any other program is accepted, logged as not emulated and ends at once (runtime state goes
 //! back to stopped), so a client waiting for it to run sees it fail instead of hanging.
@@ -54,6 +58,8 @@ pub struct Program {
 pub enum ProgramKind {
     UrRtde(UrRtde),
     InsertionServo(InsertionServo),
+    /// Hand guiding (`freedrive_mode()` / `teach_mode()`): follows `Robot::hand`.
+    Freedrive,
     /// Not emulated: ends on its first tick.
     Opaque,
 }
@@ -101,6 +107,8 @@ impl Program {
             ProgramKind::InsertionServo(InsertionServo::new(text, robot))
         } else if text.contains("def rtde_control()") || text.contains("RTDE Control Script") {
             ProgramKind::UrRtde(UrRtde::new(text))
+        } else if text.contains("freedrive_mode()") || text.contains("teach_mode()") {
+            ProgramKind::Freedrive
         } else {
             ProgramKind::Opaque
         };
@@ -112,6 +120,10 @@ impl Program {
         match &mut self.kind {
             ProgramKind::UrRtde(p) => p.step(robot),
             ProgramKind::InsertionServo(p) => p.step(robot),
+            ProgramKind::Freedrive => Step::Continue(match robot.hand {
+                Some(p) => Motion::Target(p),
+                None => Motion::Hold,
+            }),
             ProgramKind::Opaque => Step::Exit(format!(
                 "program `{}` is not one the emulator runs (ur_rtde's control script or \
                  `{INSERTION_SERVO_HEADER}`)",

@@ -162,6 +162,8 @@ pub struct Robot {
     pub joints: JointMap,
     /// Set by `zero_ftsensor()`; the physics thread zeroes the sensor on its next tick.
     pub zero_ft_requested: bool,
+    /// Where the emulated operator's hand pulls the TCP while a freedrive program runs.
+    pub hand: Option<Pose>,
     pub subscribers: Vec<Subscriber>,
 }
 
