@@ -12,7 +12,8 @@
 //!   `param`), `noisy` (tanh(mu + param * n), n ~ N(0, 1) per step, mu = S 0.95, base gains),
 //!   `random` (uniform), `sel` (S from `PROBE_S=s1,..,s6`, gain actions from `PROBE_KP` and
 //!   `PROBE_KF`). A `+rdmp` suffix draws the 12 DMP dimensions uniformly per episode (else 0).
-//! - `PROBE_FINETUNE=<steps>` overrides `hgcil.finetune_steps`.
+//! - `PROBE_FINETUNE=<steps>` overrides `hgcil.finetune_steps`; `PROBE_DMP=d1,..,d12` fixes the
+//!   12 DMP dimensions of every episode (e.g. parameters that once succeeded).
 //!
 //! Episode `k` resets with seed `1000 + k`, so every agent and policy meets the same starts.
 //! Prints one line per episode (outcome, steps, return, peak force, final distance, end pose) and
@@ -117,6 +118,14 @@ fn main() -> anyhow::Result<()> {
                 }
             })
             .collect();
+        let dmp = match std::env::var("PROBE_DMP") {
+            Ok(_) => env_list("PROBE_DMP")?,
+            Err(_) => dmp,
+        };
+        anyhow::ensure!(
+            dmp.len() == act_dim.saturating_sub(14),
+            "PROBE_DMP needs 12 values"
+        );
         loop {
             let mut a = vec![0f32; act_dim];
             match controller_policy.as_str() {
@@ -163,7 +172,7 @@ fn main() -> anyhow::Result<()> {
                 }] += 1;
                 println!(
                     "episode {episode}: {:?} after {} steps, return {:.1}, peak force {:.1} N, \
-                     final distance {:.1} mm, end position [{:.4}, {:.4}, {:.4}]",
+                     final distance {:.1} mm, end position [{:.4}, {:.4}, {:.4}], DMP {}",
                     s.end,
                     s.steps,
                     s.total_reward,
@@ -171,7 +180,11 @@ fn main() -> anyhow::Result<()> {
                     s.final_distance * 1e3,
                     end_pose.x,
                     end_pose.y,
-                    end_pose.z
+                    end_pose.z,
+                    dmp.iter()
+                        .map(|v| format!("{v:.3}"))
+                        .collect::<Vec<_>>()
+                        .join(",")
                 );
                 break;
             }
