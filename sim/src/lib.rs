@@ -24,14 +24,29 @@ pub use shared::config::TaskConfig;
 
 use std::path::{Path, PathBuf};
 
-/// The workspace's `configs/tasks` directory as seen from the current directory (or any of its
-/// parents), else the one next to this crate's sources.
+/// Environment variable naming the task directory explicitly (an installed cell, a test).
+pub const TASKS_DIR_ENV: &str = "INSERTION_TASKS_DIR";
+
+/// Where task files are found: `$INSERTION_TASKS_DIR` if set; else, from the current directory
+/// up, the first `configs/tasks` or `tasks` directory (a checkout, or an installed
+/// `/etc/adaptive-insertion` that the units use as their working directory); else the one next
+/// to this crate's sources.
 pub fn tasks_dir() -> PathBuf {
-    if let Ok(cwd) = std::env::current_dir() {
+    let from_env = std::env::var_os(TASKS_DIR_ENV).map(PathBuf::from);
+    let cwd = std::env::current_dir().ok();
+    find_tasks_dir(from_env, cwd.as_deref())
+}
+
+fn find_tasks_dir(from_env: Option<PathBuf>, cwd: Option<&Path>) -> PathBuf {
+    if let Some(dir) = from_env.filter(|d| !d.as_os_str().is_empty()) {
+        return dir;
+    }
+    if let Some(cwd) = cwd {
         for dir in cwd.ancestors() {
-            let candidate = dir.join("configs").join("tasks");
-            if candidate.is_dir() {
-                return candidate;
+            for candidate in [dir.join("configs").join("tasks"), dir.join("tasks")] {
+                if candidate.is_dir() {
+                    return candidate;
+                }
             }
         }
     }
@@ -83,4 +98,43 @@ pub fn task_names() -> Vec<String> {
         .collect();
     names.sort();
     names
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tasks_dir_prefers_the_variable_then_configs_then_an_installed_layout() {
+        let root = tempfile::tempdir().unwrap();
+        let installed = root.path().join("etc");
+        std::fs::create_dir_all(installed.join("tasks")).unwrap();
+        let deep = installed.join("a").join("b");
+        std::fs::create_dir_all(&deep).unwrap();
+        // An installed config directory: `<cwd>/tasks`, also from below it.
+        assert_eq!(
+            find_tasks_dir(None, Some(&installed)),
+            installed.join("tasks")
+        );
+        assert_eq!(find_tasks_dir(None, Some(&deep)), installed.join("tasks"));
+        // A checkout's `configs/tasks` wins at the same level.
+        std::fs::create_dir_all(installed.join("configs").join("tasks")).unwrap();
+        assert_eq!(
+            find_tasks_dir(None, Some(&installed)),
+            installed.join("configs").join("tasks")
+        );
+        // The variable wins over everything; an empty one is ignored.
+        let explicit = root.path().join("mine");
+        assert_eq!(
+            find_tasks_dir(Some(explicit.clone()), Some(&installed)),
+            explicit
+        );
+        assert_eq!(
+            find_tasks_dir(Some(PathBuf::new()), Some(&installed)),
+            installed.join("configs").join("tasks")
+        );
+        // Nothing found: the source tree's.
+        let empty = tempfile::tempdir().unwrap();
+        assert!(find_tasks_dir(None, Some(empty.path())).ends_with("configs/tasks"));
+    }
 }
