@@ -57,22 +57,10 @@ pub struct TrainArgs {
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
-    let all = [
-        "admp",
-        "demo",
-        "none",
-        "coupling-only",
-        "omega-only",
-        "vanilla",
-    ];
-    let quoted = format!("method = \"{s}\"");
-    #[derive(serde::Deserialize)]
-    struct M {
-        method: Method,
-    }
-    toml::from_str::<M>(&quoted)
-        .map(|m| m.method)
-        .map_err(|_| format!("unknown method `{s}`; one of {}", all.join(", ")))
+    Method::from_name(s).ok_or_else(|| {
+        let all: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+        format!("unknown method `{s}`; one of {}", all.join(", "))
+    })
 }
 
 fn parse_env(s: &str) -> Result<EnvKind, String> {

@@ -372,11 +372,9 @@ impl SkillPolicy {
         Ok(loss)
     }
 
-    /// The subgoal `p_l` for the current pose `p` and the goal `p_h` (ignored by the BC
-    /// baseline). Plain Rust, no allocation beyond two small buffers, no tch call.
-    pub fn subgoal(&self, p: &Pose, goal: &Pose) -> Pose {
+    /// The network input for `p` and `goal`, normalised, and how many of its values are used.
+    fn normalized_input(&self, p: &Pose, goal: &Pose) -> ([f32; 12], usize) {
         let mut xin = [0f32; 12];
-        let width = self.meta.kind.input_width();
         match self.meta.kind {
             PolicyKind::Hgcil => self
                 .meta
@@ -387,6 +385,13 @@ impl SkillPolicy {
                 .input
                 .normalize(&features::encode(p, &self.q_ref), &mut xin[..6]),
         }
+        (xin, self.meta.kind.input_width())
+    }
+
+    /// The subgoal `p_l` for the current pose `p` and the goal `p_h` (ignored by the BC
+    /// baseline). Plain Rust, no allocation beyond two small buffers, no tch call.
+    pub fn subgoal(&self, p: &Pose, goal: &Pose) -> Pose {
+        let (xin, width) = self.normalized_input(p, goal);
         let yn = self.fast.forward(&xin[..width]);
         let mut step = [0.0; 6];
         self.meta.output.denormalize(&yn, &mut step);
@@ -396,18 +401,7 @@ impl SkillPolicy {
 
     /// The same as [`Self::subgoal`] through libtorch (for testing the fast path).
     pub fn subgoal_tch(&self, p: &Pose, goal: &Pose) -> Pose {
-        let mut xin = [0f32; 12];
-        let width = self.meta.kind.input_width();
-        match self.meta.kind {
-            PolicyKind::Hgcil => self
-                .meta
-                .input
-                .normalize(&hgcil_input(p, goal, &self.q_ref), &mut xin),
-            PolicyKind::BehaviourCloning => self
-                .meta
-                .input
-                .normalize(&features::encode(p, &self.q_ref), &mut xin[..6]),
-        }
+        let (xin, width) = self.normalized_input(p, goal);
         let x = Tensor::from_slice(&xin[..width]).unsqueeze(0);
         let y = tch::no_grad(|| self.mlp.forward_t(&x, false));
         let yn = Vec::<f32>::try_from(y.flatten(0, -1)).expect("f32 output");

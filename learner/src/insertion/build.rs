@@ -18,14 +18,7 @@ use std::path::{Path, PathBuf};
 
 /// The method's name as the CLI and run directories spell it.
 pub fn method_name(m: Method) -> &'static str {
-    match m {
-        Method::Admp => "admp",
-        Method::Demo => "demo",
-        Method::None => "none",
-        Method::CouplingOnly => "coupling-only",
-        Method::OmegaOnly => "omega-only",
-        Method::Vanilla => "vanilla",
-    }
+    m.name()
 }
 
 /// Builds the IL agent of `cfg.method` for `task`, from the base task's demonstrations (ADMP

@@ -76,7 +76,6 @@ pub struct AdmpAgent {
     previous: Option<((Pose, [f64; DMP_PARAMS]), SkillPolicy)>,
     hgcil: HgcilConfig,
     seed: u64,
-    episodes: u64,
     label: String,
 }
 
@@ -112,9 +111,18 @@ impl AdmpAgent {
             previous: None,
             hgcil: hgcil.clone(),
             seed,
-            episodes: 0,
             label: format!("admp-{}", variant.label()),
         })
+    }
+}
+
+impl AdmpAgent {
+    /// Puts `policy` (adapted for `key`) in force and keeps the one it replaces as `previous`.
+    fn make_current(&mut self, key: (Pose, [f64; DMP_PARAMS]), policy: SkillPolicy) {
+        let replaced = std::mem::replace(&mut self.policy, policy);
+        if let Some(old_key) = self.adapted_for.replace(key) {
+            self.previous = Some((old_key, replaced));
+        }
     }
 }
 
@@ -133,19 +141,14 @@ impl SubgoalPolicy for AdmpAgent {
         goal: &Pose,
         dmp_params: &[f64; DMP_PARAMS],
     ) -> anyhow::Result<()> {
-        self.episodes += 1;
         let params = AdmpParams::from_action(dmp_params);
         let masked = params.masked(self.variant).to_action();
         let key = (*goal, masked);
         if self.adapted_for == Some(key) {
             return Ok(());
         }
-        if self.previous.as_ref().is_some_and(|(k, _)| *k == key) {
-            let (k, policy) = self.previous.take().expect("checked above");
-            let current = std::mem::replace(&mut self.policy, policy);
-            if let Some(old_key) = self.adapted_for.replace(k) {
-                self.previous = Some((old_key, current));
-            }
+        if let Some((k, policy)) = self.previous.take_if(|(k, _)| *k == key) {
+            self.make_current(k, policy);
             return Ok(());
         }
         let n = self.hgcil.profile_len as usize;
@@ -167,10 +170,7 @@ impl SubgoalPolicy for AdmpAgent {
         policy
             .finetune(&profile, self.hgcil.finetune_steps, &self.hgcil, self.seed)
             .context("fine-tuning the skill policy on the adapted profile")?;
-        let current = std::mem::replace(&mut self.policy, policy);
-        if let Some(old_key) = self.adapted_for.replace(key) {
-            self.previous = Some((old_key, current));
-        }
+        self.make_current(key, policy);
         Ok(())
     }
 

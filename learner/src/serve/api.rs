@@ -212,14 +212,10 @@ async fn all_events(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResul
 }
 
 async fn tasks() -> Response {
-    let methods = [
-        "admp",
-        "demo",
-        "none",
-        "coupling-only",
-        "omega-only",
-        "vanilla",
-    ];
+    let methods: Vec<&str> = shared::config::Method::ALL
+        .iter()
+        .map(|m| m.name())
+        .collect();
     axum::Json(json!({"tasks": sim::task_names(), "methods": methods})).into_response()
 }
 

@@ -22,6 +22,34 @@ pub enum Method {
     Vanilla,
 }
 
+impl Method {
+    pub const ALL: [Method; 6] = [
+        Method::Admp,
+        Method::Demo,
+        Method::None,
+        Method::CouplingOnly,
+        Method::OmegaOnly,
+        Method::Vanilla,
+    ];
+
+    /// The name as config files, the CLI and run directories spell it (serde's kebab-case).
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Admp => "admp",
+            Method::Demo => "demo",
+            Method::None => "none",
+            Method::CouplingOnly => "coupling-only",
+            Method::OmegaOnly => "omega-only",
+            Method::Vanilla => "vanilla",
+        }
+    }
+
+    /// The method named `name` ([`Method::name`]), if any.
+    pub fn from_name(name: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == name)
+    }
+}
+
 /// Where the learner's environment runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
