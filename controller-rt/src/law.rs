@@ -344,7 +344,7 @@ mod tests {
         assert!((g.kd_pos[0] - 10.0).abs() < 1e-12);
         assert!((g.kp_force[0] - c.kp_force_base[0] / 2.0).abs() < 1e-12);
         assert!((g.ki_force[0] - 0.01 * c.kp_force_base[0] / 2.0).abs() < 1e-15);
-        assert_eq!(g.motion[0], -0.1);
+        assert_eq!(g.motion[0], -c.max_action_twist[0]);
         assert_eq!(g.selection[0], 1.0);
         assert_eq!(g.selection[1], 0.0);
         // action_for inverts map.

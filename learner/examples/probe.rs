@@ -12,6 +12,8 @@
 //!   `param`), `noisy` (tanh(mu + param * n), n ~ N(0, 1) per step, mu = S 0.95, base gains),
 //!   `random` (uniform), `sel` (S from `PROBE_S=s1,..,s6`, gain actions from `PROBE_KP` and
 //!   `PROBE_KF`). A `+rdmp` suffix draws the 12 DMP dimensions uniformly per episode (else 0).
+//! - `PROBE_NOISE_DIMS=lo-hi` limits `noisy`'s noise to controller dimensions lo..hi (a_p is
+//!   0-6, the gains 6-8, S 8-14).
 //! - `PROBE_FINETUNE=<steps>` overrides `hgcil.finetune_steps`; `PROBE_DMP=d1,..,d12` fixes the
 //!   12 DMP dimensions of every episode (e.g. parameters that once succeeded).
 //!
@@ -57,6 +59,16 @@ fn env_value(name: &str) -> anyhow::Result<f32> {
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
+    // `noisy` perturbs the controller dimensions in PROBE_NOISE_DIMS=lo-hi (default 0-14).
+    let noise_dims = match std::env::var("PROBE_NOISE_DIMS") {
+        Ok(r) => {
+            let (lo, hi) = r
+                .split_once('-')
+                .with_context(|| format!("PROBE_NOISE_DIMS `{r}`: expected lo-hi"))?;
+            lo.parse::<usize>()?..hi.parse::<usize>()?
+        }
+        Err(_) => 0..14,
+    };
     let task: String = arg(&args, 1, "l-a2".to_string())?;
     let agent: String = arg(&args, 2, "admp".to_string())?;
     let policy: String = arg(&args, 3, "pos".to_string())?;
@@ -140,7 +152,8 @@ fn main() -> anyhow::Result<()> {
                         let mu: f32 = if i >= 8 { 0.9f32.atanh() } else { 0.0 };
                         let n: f32 =
                             (0..12).map(|_| rng.random_range(0.0..1.0f32)).sum::<f32>() - 6.0;
-                        *v = (mu + param * n).tanh();
+                        let std = if noise_dims.contains(&i) { param } else { 0.0 };
+                        *v = (mu + std * n).tanh();
                     }
                 }
                 "random" => a[..14]

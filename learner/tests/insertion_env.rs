@@ -257,3 +257,76 @@ fn restore_keeps_the_configured_kappa() {
     assert_eq!(env.modular().consecutive_failures(), 1);
     assert_eq!(env.modular().episode_params(&[0.0; DMP_PARAMS]), params);
 }
+
+/// The SAC config a run trains with: [exploration] fills in the prior (nominal action, stds,
+/// regulariser on the 14 controller dimensions only), the small alpha and the warm-up, but a
+/// value set in [sac] wins, and resolving the written config again changes nothing.
+#[test]
+fn exploration_resolves_into_the_sac_config_and_sac_overrides_win() {
+    use learner::insertion::build::resolve_sac_config;
+    use shared::config::LearnerConfig;
+    /// The goal as subgoal, but with the 12 DMP dimensions in the action (as the ADMP agents).
+    struct GoalWithDmpParams;
+    impl SubgoalPolicy for GoalWithDmpParams {
+        fn name(&self) -> &str {
+            "goal-with-dmp-params"
+        }
+        fn uses_dmp_params(&self) -> bool {
+            true
+        }
+        fn begin_episode(
+            &mut self,
+            _: &Pose,
+            _: &Pose,
+            _: &[f64; DMP_PARAMS],
+        ) -> anyhow::Result<()> {
+            Ok(())
+        }
+        fn subgoal(&mut self, _: &Pose, goal: &Pose) -> Pose {
+            *goal
+        }
+    }
+    let admp_env = LocalInsertionEnv::new(
+        sim::load_task("l-a2").unwrap(),
+        &ControllerConfig::default(),
+        RewardConfig::default(),
+        ModularLearning::new(&ModularConfig::default()),
+        Box::new(GoalWithDmpParams),
+        1,
+    )
+    .unwrap();
+    let mut cfg = LearnerConfig::default();
+    let sac = resolve_sac_config(&cfg, &admp_env).unwrap();
+    let dim = admp_env.action_spec().dim();
+    assert_eq!(dim, 14 + DMP_PARAMS);
+    let e = &cfg.exploration;
+    assert_eq!(sac.initial_alpha, e.initial_alpha);
+    assert_eq!(sac.learning_starts, e.learning_starts);
+    assert_eq!(sac.actor_delay, e.actor_delay);
+    assert_eq!(sac.prior_weight, e.prior_weight);
+    assert_eq!(sac.initial_action.len(), dim);
+    assert_eq!(sac.prior_dims.len(), dim);
+    assert!(sac.prior_dims[..14].iter().all(|&d| d == 1.0));
+    assert!(
+        sac.prior_dims[14..].iter().all(|&d| d == 0.0),
+        "DMP dims held"
+    );
+    assert_eq!(sac.initial_std[0], e.initial_std);
+    assert_eq!(sac.initial_std[14], e.initial_dmp_std);
+
+    let again = LearnerConfig {
+        sac: sac.clone(),
+        ..cfg.clone()
+    };
+    assert_eq!(resolve_sac_config(&again, &admp_env).unwrap(), sac);
+
+    cfg.sac.initial_alpha = 0.2;
+    cfg.sac.learning_starts = 50;
+    let own = resolve_sac_config(&cfg, &admp_env).unwrap();
+    assert_eq!((own.initial_alpha, own.learning_starts), (0.2, 50));
+
+    cfg.exploration.from_nominal = false;
+    let plain = resolve_sac_config(&cfg, &admp_env).unwrap();
+    assert_eq!(plain.prior_weight, 0.0);
+    assert!(plain.initial_action.is_empty());
+}

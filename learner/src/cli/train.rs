@@ -200,6 +200,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 &summary,
                 frozen,
                 started.elapsed().as_secs_f64(),
+                trainer.last_episode_updates().as_ref(),
             )?;
             let msg = format!(
                 "ep {} success {:.0}% collisions {:.0}% last {} {:.1}",

@@ -511,6 +511,11 @@ mod tests {
                 collision_pct: 0.0,
                 dmp_frozen: false,
                 wall_s: 0.0,
+                alpha: None,
+                entropy: None,
+                critic_loss: None,
+                q_value: None,
+                prior_deviation: None,
             };
             records.push(row.record());
             let mut row = row;

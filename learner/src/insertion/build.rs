@@ -133,10 +133,31 @@ pub fn resolve_sac_config(
                 })
                 .collect();
         }
+        // [exploration] supplies these unless [sac] sets a value of its own (one that differs
+        // from Stable-Baselines3's default).
+        let e = &cfg.exploration;
+        let sb3 = shared::config::SacConfig::default();
+        if sac.prior_weight == sb3.prior_weight && e.prior_weight > 0.0 {
+            sac.prior_weight = e.prior_weight;
+            sac.prior_decay = e.prior_decay;
+            sac.prior_dims = (0..dim)
+                .map(|i| if i < CONTROLLER_ACTION_DIM { 1.0 } else { 0.0 })
+                .collect();
+        }
+        if sac.initial_alpha == sb3.initial_alpha {
+            sac.initial_alpha = e.initial_alpha;
+        }
+        if sac.learning_starts == sb3.learning_starts {
+            sac.learning_starts = e.learning_starts;
+        }
+        if sac.actor_delay == sb3.actor_delay {
+            sac.actor_delay = e.actor_delay;
+        }
     }
     for (field, len, allowed) in [
         ("initial_action", sac.initial_action.len(), &[0, dim][..]),
         ("initial_std", sac.initial_std.len(), &[0, 1, dim][..]),
+        ("prior_dims", sac.prior_dims.len(), &[0, dim][..]),
     ] {
         anyhow::ensure!(
             allowed.contains(&len),

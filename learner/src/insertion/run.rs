@@ -40,6 +40,19 @@ pub struct EpisodeRow {
     /// Algorithm 1's flag after the episode.
     pub dmp_frozen: bool,
     pub wall_s: f64,
+    /// Means over the episode's SAC updates (empty before learning starts): the entropy
+    /// coefficient, the entropy estimate -log pi, the critic loss, the critics' value of the
+    /// policy's actions and the policy mean's distance from its prior.
+    #[serde(default)]
+    pub alpha: Option<f64>,
+    #[serde(default)]
+    pub entropy: Option<f64>,
+    #[serde(default)]
+    pub critic_loss: Option<f64>,
+    #[serde(default)]
+    pub q_value: Option<f64>,
+    #[serde(default)]
+    pub prior_deviation: Option<f64>,
 }
 
 impl EpisodeRow {
@@ -116,6 +129,11 @@ impl RunDir {
                 "collision_pct",
                 "dmp_frozen",
                 "wall_s",
+                "alpha",
+                "entropy",
+                "critic_loss",
+                "q_value",
+                "prior_deviation",
             ])?;
         }
         for r in &self.rows {
@@ -133,6 +151,7 @@ impl RunDir {
         summary: &EpisodeSummary,
         dmp_frozen: bool,
         wall_s: f64,
+        updates: Option<&crate::sac::UpdateStats>,
     ) -> anyhow::Result<&EpisodeRow> {
         let record = EpisodeRecord {
             end_step,
@@ -155,6 +174,11 @@ impl RunDir {
             collision_pct: metrics::collision_percentage(&self.records),
             dmp_frozen,
             wall_s,
+            alpha: updates.map(|u| u.alpha),
+            entropy: updates.map(|u| -u.mean_log_prob),
+            critic_loss: updates.map(|u| u.critic_loss),
+            q_value: updates.map(|u| u.q_pi),
+            prior_deviation: updates.map(|u| u.prior_deviation),
         };
         let path = self.root.join("episodes.csv");
         let mut file = std::fs::OpenOptions::new()

@@ -29,6 +29,7 @@ pub use policy::Actor;
 pub use train::{Counters, Trainer, evaluate};
 
 use adam::Adam;
+use policy::squashed_gaussian;
 use rng::Stream;
 use shared::config::SacConfig;
 use tch::{Device, Kind, Tensor, nn::VarStore};
@@ -51,7 +52,7 @@ pub fn select_device(cfg: &SacConfig) -> Device {
 }
 
 /// Losses and coefficients of one update.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct UpdateStats {
     pub critic_loss: f64,
     pub actor_loss: f64,
@@ -61,6 +62,39 @@ pub struct UpdateStats {
     pub alpha: f64,
     /// Mean log pi(a|s) over the batch (-entropy estimate).
     pub mean_log_prob: f64,
+    /// Mean over the batch of min_k Q_k(s, a~pi) (0 while the actor waits).
+    pub q_pi: f64,
+    /// Mean weighted squared distance of tanh(mu) from the prior action (0 without one).
+    pub prior_deviation: f64,
+}
+
+impl UpdateStats {
+    /// Adds `other` field by field (for means over many updates).
+    pub fn accumulate(&mut self, other: &UpdateStats) {
+        self.critic_loss += other.critic_loss;
+        self.actor_loss += other.actor_loss;
+        self.alpha_loss += other.alpha_loss;
+        self.alpha += other.alpha;
+        self.mean_log_prob += other.mean_log_prob;
+        self.q_pi += other.q_pi;
+        self.prior_deviation += other.prior_deviation;
+    }
+
+    /// Every field times `k`.
+    pub fn scaled(mut self, k: f64) -> UpdateStats {
+        for f in [
+            &mut self.critic_loss,
+            &mut self.actor_loss,
+            &mut self.alpha_loss,
+            &mut self.alpha,
+            &mut self.mean_log_prob,
+            &mut self.q_pi,
+            &mut self.prior_deviation,
+        ] {
+            *f *= k;
+        }
+        self
+    }
 }
 
 /// The SAC agent: networks, optimizers, entropy coefficient and the policy-noise stream.
@@ -83,6 +117,9 @@ pub struct Sac {
     pub noise_rng: Stream,
     /// Gradient updates done.
     pub updates: u64,
+    /// The prior action and the regulariser's per-dimension factors, each `[1, |A|]`.
+    prior: Option<(Tensor, Tensor)>,
+    prior_dims_sum: f64,
     noise_buf: Vec<f32>,
     act_buf: Vec<f32>,
     act_noise: Vec<f32>,
@@ -112,6 +149,28 @@ impl Sac {
             let _ = log_alpha.shallow_clone().fill_(cfg.initial_alpha.ln());
         });
         let lr = cfg.learning_rate;
+        let (prior, prior_dims_sum) =
+            if cfg.prior_weight > 0.0 && cfg.initial_action.len() == act_dim {
+                let dims = if cfg.prior_dims.len() == act_dim {
+                    cfg.prior_dims.clone()
+                } else {
+                    vec![1.0; act_dim]
+                };
+                let sum: f64 = dims.iter().sum();
+                let row = |v: &[f64]| {
+                    let v: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+                    Tensor::from_slice(&v).view([1, a]).to_device(device)
+                };
+                // The prior as the actor's clamped mean: tanh(atanh(clamp(a, +-0.95))).
+                let clamped: Vec<f64> = cfg
+                    .initial_action
+                    .iter()
+                    .map(|a| a.clamp(-0.95, 0.95))
+                    .collect();
+                (Some((row(&clamped), row(&dims))), sum.max(1e-12))
+            } else {
+                (None, 1.0)
+            };
         Self {
             actor_opt: Adam::new(actor.trainable(), lr),
             critic_opt: Adam::new(critic.params(), lr),
@@ -128,6 +187,8 @@ impl Sac {
             log_alpha,
             noise_rng: Stream::new(seed, streams::NOISE),
             updates: 0,
+            prior,
+            prior_dims_sum,
             noise_buf: Vec::new(),
             act_buf: Vec::new(),
             act_noise: Vec::new(),
@@ -184,7 +245,8 @@ impl Sac {
         let noise = Tensor::from_slice(&self.noise_buf)
             .view([2, b, a])
             .to_device(self.device);
-        let (a_pi, logp_pi) = self.actor.sample(&batch.obs, &noise.get(0));
+        let (mu, log_std) = self.actor.forward(&batch.obs);
+        let (a_pi, logp_pi) = squashed_gaussian(&mu, &log_std, &noise.get(0));
         let mean_log_prob = logp_pi.mean(Kind::Float).double_value(&[]);
         let train_actor = self.updates >= self.cfg.actor_delay;
 
@@ -216,14 +278,27 @@ impl Sac {
         let critic_loss = (q - target.unsqueeze(0)).square().mean(Kind::Float);
         self.critic_opt.backward_step(&critic_loss);
 
-        let actor_loss = if train_actor {
+        let (mut actor_loss, mut q_pi_mean, mut prior_deviation) = (0.0, 0.0, 0.0);
+        if train_actor {
             let q_pi = TwinCritic::min_q(&self.critic.forward_with(&batch.obs, &a_pi, true));
-            let loss = (logp_pi * alpha - q_pi).mean(Kind::Float);
+            let mut loss = (logp_pi * alpha - &q_pi).mean(Kind::Float);
+            q_pi_mean = q_pi.mean(Kind::Float).double_value(&[]);
+            let weight = self.prior_weight_now();
+            if let Some((prior, dims)) = &self.prior
+                && weight > 0.0
+            {
+                let deviation =
+                    ((mu.tanh() - prior).square() * dims).sum_dim_intlist(1, false, Kind::Float)
+                        / self.prior_dims_sum;
+                let deviation = deviation.mean(Kind::Float);
+                prior_deviation = deviation.double_value(&[]);
+                // TD3+BC's scaling: the term is comparable to the Q term whatever the reward scale.
+                let scale = weight * q_pi.abs().mean(Kind::Float).double_value(&[]).max(1e-3);
+                loss += deviation * scale;
+            }
             self.actor_opt.backward_step(&loss);
-            loss.double_value(&[])
-        } else {
-            0.0
-        };
+            actor_loss = loss.double_value(&[]);
+        }
 
         polyak_update(
             &self.critic_target.params(),
@@ -237,6 +312,21 @@ impl Sac {
             alpha_loss,
             alpha,
             mean_log_prob,
+            q_pi: q_pi_mean,
+            prior_deviation,
+        }
+    }
+
+    /// The prior regulariser's weight at the next actor update (`prior_weight`, faded linearly
+    /// over `prior_decay` actor updates).
+    pub fn prior_weight_now(&self) -> f64 {
+        let w = self.cfg.prior_weight;
+        match self.cfg.prior_decay {
+            0 => w,
+            n => {
+                let actor_updates = self.updates.saturating_sub(self.cfg.actor_delay);
+                w * (1.0 - actor_updates as f64 / n as f64).max(0.0)
+            }
         }
     }
 
@@ -356,6 +446,61 @@ mod tests {
                 .iter()
                 .all(|p| !p.requires_grad())
         );
+    }
+
+    /// A bandit whose reward grows with the action: plain SAC moves the policy's mean up, the
+    /// prior regulariser holds it near the prior action, and its weight fades as configured.
+    #[test]
+    fn prior_regulariser_holds_the_mean_near_the_prior() {
+        let run = |prior_weight: f64| -> (f64, f64) {
+            let cfg = SacConfig {
+                initial_action: vec![-0.5],
+                initial_std: vec![0.3],
+                prior_weight,
+                learning_rate: 3e-3,
+                ..small_cfg()
+            };
+            let mut sac = Sac::new(&cfg, 1, 1, 3);
+            let mut buf = ReplayBuffer::new(256, 1, 1);
+            let mut rng = Stream::new(4, 9);
+            for i in 0..256 {
+                let a = -1.0 + 2.0 * (i as f32 + 0.5) / 256.0;
+                buf.push(&[0.0], &[a], 10.0 * a, &[0.0], true);
+            }
+            let mut last = UpdateStats::default();
+            for _ in 0..300 {
+                last = sac.update(&buf.sample(16, &mut rng, Device::Cpu));
+            }
+            let obs = Tensor::zeros([1, 1], (Kind::Float, Device::Cpu));
+            let mean = sac.actor.deterministic(&obs).double_value(&[0, 0]);
+            (mean, last.prior_deviation)
+        };
+        let (free, free_dev) = run(0.0);
+        let (held, held_dev) = run(10.0);
+        assert!(
+            free > 0.3,
+            "plain SAC should follow the reward up from -0.5, got {free}"
+        );
+        assert!(
+            (held + 0.5).abs() < 0.2,
+            "the regulariser let the mean go to {held}"
+        );
+        assert_eq!(free_dev, 0.0);
+        assert!(held_dev > 0.0 && held_dev < 0.04, "{held_dev}");
+
+        let fading = SacConfig {
+            initial_action: vec![0.0],
+            prior_weight: 2.0,
+            prior_decay: 100,
+            actor_delay: 10,
+            ..small_cfg()
+        };
+        let mut sac = Sac::new(&fading, 1, 1, 0);
+        assert_eq!(sac.prior_weight_now(), 2.0);
+        sac.updates = 60;
+        assert!((sac.prior_weight_now() - 1.0).abs() < 1e-12);
+        sac.updates = 500;
+        assert_eq!(sac.prior_weight_now(), 0.0);
     }
 
     #[test]

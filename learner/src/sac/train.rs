@@ -48,6 +48,9 @@ pub struct Trainer<E: Environment> {
     /// The environment must be reset before the next step.
     pub(crate) needs_reset: bool,
     pub(crate) seed: u64,
+    /// Sums of the current episode's update statistics and their count.
+    episode_updates: (UpdateStats, u32),
+    last_episode_updates: Option<UpdateStats>,
 }
 
 impl<E: Environment> Trainer<E> {
@@ -69,6 +72,8 @@ impl<E: Environment> Trainer<E> {
             explore_rng: Stream::new(seed, streams::EXPLORE),
             needs_reset: true,
             seed,
+            episode_updates: (UpdateStats::default(), 0),
+            last_episode_updates: None,
             env,
         }
     }
@@ -122,8 +127,15 @@ impl<E: Environment> Trainer<E> {
                 let batch = self
                     .buffer
                     .sample(batch_size, &mut self.sample_rng, self.agent.device);
-                update = Some(self.agent.update(&batch));
+                let stats = self.agent.update(&batch);
+                self.episode_updates.0.accumulate(&stats);
+                self.episode_updates.1 += 1;
+                update = Some(stats);
             }
+        }
+        if episode_return.is_some() {
+            let (sum, n) = std::mem::take(&mut self.episode_updates);
+            self.last_episode_updates = (n > 0).then(|| sum.scaled(1.0 / f64::from(n)));
         }
         Ok(StepOutcome {
             episode_return,
@@ -151,6 +163,12 @@ impl<E: Environment> Trainer<E> {
             }
             None => Ok(None),
         }
+    }
+
+    /// The mean update statistics over the last finished episode's steps (`None` if no update
+    /// ran during it).
+    pub fn last_episode_updates(&self) -> Option<UpdateStats> {
+        self.last_episode_updates
     }
 
     /// The current observation (the one the next step acts on).

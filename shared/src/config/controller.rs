@@ -158,7 +158,7 @@ impl Default for GainConfig {
             kp_force_range: 2.0,
             ki_force_ratio: 0.01,
             force_integral_limit: 1.0,
-            max_action_twist: [0.1, 0.1, 0.1, 0.785, 0.785, 0.785],
+            max_action_twist: [0.02, 0.02, 0.02, 0.785, 0.785, 0.785],
         }
     }
 }

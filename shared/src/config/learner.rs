@@ -167,6 +167,18 @@ pub struct ExplorationConfig {
     /// change for a new task (A1's trajectory unchanged jams on A2: measured with the nominal
     /// controller, 1 success in 12 at parameters near 0, 13 in 40 with uniform parameters).
     pub initial_dmp_std: f64,
+    /// `sac.prior_weight` on the controller dimensions (the DMP dimensions are left free):
+    /// the policy stays at the nominal controller until the critic shows that a change pays.
+    pub prior_weight: f64,
+    /// `sac.prior_decay`.
+    pub prior_decay: u64,
+    /// `sac.initial_alpha`: small, because SB3's 1.0 against rewards of about 1 per step makes
+    /// the entropy bonus widen the policy until its motion noise jams the part.
+    pub initial_alpha: f64,
+    /// `sac.learning_starts`: steps of the initial policy before updates start.
+    pub learning_starts: u64,
+    /// `sac.actor_delay`: critic-only updates before the actor and alpha learn.
+    pub actor_delay: u64,
 }
 
 impl Default for ExplorationConfig {
@@ -176,6 +188,11 @@ impl Default for ExplorationConfig {
             nominal_selection: [0.95; 6],
             initial_std: 0.2,
             initial_dmp_std: 1.0,
+            prior_weight: 3.0,
+            prior_decay: 0,
+            initial_alpha: 0.05,
+            learning_starts: 1000,
+            actor_delay: 3000,
         }
     }
 }
@@ -191,6 +208,8 @@ impl Validate for ExplorationConfig {
         }
         v.range("initial_std", self.initial_std, 1e-4, 10.0);
         v.range("initial_dmp_std", self.initial_dmp_std, 1e-4, 10.0);
+        v.range("prior_weight", self.prior_weight, 0.0, 1e6);
+        v.range("initial_alpha", self.initial_alpha, 1e-8, 100.0);
     }
 }
 
@@ -227,6 +246,15 @@ pub struct SacConfig {
     /// Standard deviation of the untrained actor's pre-squash Gaussian: empty for SB3's (about
     /// 1), one value for every dimension, or one per dimension.
     pub initial_std: Vec<f64>,
+    /// Weight of the prior regulariser added to the actor loss: `prior_weight * mean|Q| *
+    /// mean_i d_i (tanh(mu_i) - initial_action_i)^2`, which keeps the policy's mean at the
+    /// initial action unless the critic shows a gain worth the move (TD3+BC's scaling, with the
+    /// prior in place of the data's actions). 0: plain SAC. Needs `initial_action`.
+    pub prior_weight: f64,
+    /// Per-dimension factors d_i of the regulariser (empty: 1 on every dimension).
+    pub prior_dims: Vec<f64>,
+    /// The regulariser fades linearly to 0 over this many actor updates (0: it never fades).
+    pub prior_decay: u64,
 }
 
 /// DMP and ADMP (paper eqs. 1-5; DESIGN.md).
@@ -359,6 +387,9 @@ impl Default for SacConfig {
             actor_delay: 0,
             initial_action: Vec::new(),
             initial_std: Vec::new(),
+            prior_weight: 0.0,
+            prior_dims: Vec::new(),
+            prior_decay: 0,
         }
     }
 }
@@ -501,6 +532,24 @@ impl Validate for SacConfig {
             );
         }
         v.range_each("initial_std", &self.initial_std, 1e-4, 10.0);
+        v.range("prior_weight", self.prior_weight, 0.0, 1e6);
+        v.range_each("prior_dims", &self.prior_dims, 0.0, 1e6);
+        v.check(
+            self.prior_weight == 0.0 || !self.initial_action.is_empty(),
+            "prior_weight",
+            || "needs initial_action (the prior the policy is held near)".into(),
+        );
+        v.check(
+            self.prior_dims.is_empty() || self.prior_dims.len() == self.initial_action.len(),
+            "prior_dims",
+            || {
+                format!(
+                    "has {} components, initial_action {}",
+                    self.prior_dims.len(),
+                    self.initial_action.len()
+                )
+            },
+        );
         v.range("initial_alpha", self.initial_alpha, 1e-8, 100.0);
         if let Some(t) = self.target_entropy {
             v.range("target_entropy", t, -1000.0, 1000.0);
