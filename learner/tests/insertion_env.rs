@@ -144,6 +144,23 @@ fn following_the_expert_path_succeeds() {
     assert!(last.reward > 90.0, "success bonus missing: {}", last.reward);
 }
 
+/// The goal as subgoal, but with the 12 DMP dimensions in the action (as the ADMP agents).
+struct GoalWithDmpParams;
+impl SubgoalPolicy for GoalWithDmpParams {
+    fn name(&self) -> &str {
+        "goal-with-dmp-params"
+    }
+    fn uses_dmp_params(&self) -> bool {
+        true
+    }
+    fn begin_episode(&mut self, _: &Pose, _: &Pose, _: &[f64; DMP_PARAMS]) -> anyhow::Result<()> {
+        Ok(())
+    }
+    fn subgoal(&mut self, _: &Pose, goal: &Pose) -> Pose {
+        *goal
+    }
+}
+
 fn tiny_sac() -> shared::config::SacConfig {
     shared::config::SacConfig {
         hidden: vec![16, 16],
@@ -265,27 +282,6 @@ fn restore_keeps_the_configured_kappa() {
 fn exploration_resolves_into_the_sac_config_and_sac_overrides_win() {
     use learner::insertion::build::resolve_sac_config;
     use shared::config::LearnerConfig;
-    /// The goal as subgoal, but with the 12 DMP dimensions in the action (as the ADMP agents).
-    struct GoalWithDmpParams;
-    impl SubgoalPolicy for GoalWithDmpParams {
-        fn name(&self) -> &str {
-            "goal-with-dmp-params"
-        }
-        fn uses_dmp_params(&self) -> bool {
-            true
-        }
-        fn begin_episode(
-            &mut self,
-            _: &Pose,
-            _: &Pose,
-            _: &[f64; DMP_PARAMS],
-        ) -> anyhow::Result<()> {
-            Ok(())
-        }
-        fn subgoal(&mut self, _: &Pose, goal: &Pose) -> Pose {
-            *goal
-        }
-    }
     let admp_env = LocalInsertionEnv::new(
         sim::load_task("l-a2").unwrap(),
         &ControllerConfig::default(),
@@ -329,4 +325,30 @@ fn exploration_resolves_into_the_sac_config_and_sac_overrides_win() {
     let plain = resolve_sac_config(&cfg, &admp_env).unwrap();
     assert_eq!(plain.prior_weight, 0.0);
     assert!(plain.initial_action.is_empty());
+}
+
+/// Observation component 68 is the gate of the DMP dimensions: 1 exactly at the first step of an
+/// episode while Algorithm 1 leaves the parameters free, and the env declares it as its gate.
+#[test]
+fn dmp_gate_is_open_only_at_the_first_step() {
+    use learner::insertion::env::DMP_GATE_INDEX;
+    let mut env = env_with("l-a2", Box::new(GoalWithDmpParams), 2);
+    let gate = env
+        .action_gate()
+        .expect("an ADMP-like env gates its DMP dims");
+    assert_eq!(gate.obs_index, DMP_GATE_INDEX);
+    assert_eq!(gate.dims, 14..14 + DMP_PARAMS);
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    env.reset(Some(2), &mut obs).unwrap();
+    assert_eq!(obs[DMP_GATE_INDEX], 1.0);
+    let action = vec![0.0f32; 14 + DMP_PARAMS];
+    for _ in 0..3 {
+        env.step(&action, &mut obs).unwrap();
+        assert_eq!(obs[DMP_GATE_INDEX], 0.0);
+    }
+    assert!(
+        env_with("l-a2", Box::new(GoalAsSubgoal), 2)
+            .action_gate()
+            .is_none()
+    );
 }

@@ -71,6 +71,16 @@ pub enum EnvError {
     Backend(String),
 }
 
+/// Action dimensions that act only in some states: where observation component `obs_index` is
+/// 0 the environment ignores `dims`, and 1 where it reads them. SAC feeds its critics the
+/// gated action (those dimensions times the component), so the critics do not have to learn
+/// that the ignored dimensions do nothing and the actor cannot chase their errors there.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ActionGate {
+    pub obs_index: usize,
+    pub dims: std::ops::Range<usize>,
+}
+
 /// A reinforcement-learning environment with continuous boxes for observation and action.
 pub trait Environment {
     /// A short name, part of the checkpoint's configuration hash.
@@ -83,6 +93,11 @@ pub trait Environment {
     /// Applies `action` (environment units, clipped by the environment) for one step and writes
     /// the next observation into `obs`.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Transition, EnvError>;
+    /// Action dimensions that only act in some states (see [`ActionGate`]); `None` (the
+    /// default): every dimension acts at every step.
+    fn action_gate(&self) -> Option<ActionGate> {
+        None
+    }
     /// The full state (including its random generator), so a checkpoint can resume mid-episode
     /// exactly. `None` (the default) means the environment cannot: a resumed run starts a new
     /// episode instead.

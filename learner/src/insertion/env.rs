@@ -22,6 +22,10 @@
 //! | 54..66 | DMP parameters in force | as is ([-1, 1]) |
 //! | 66 | Algorithm 1's flag (DMP parameters frozen) | 0 / 1 |
 //! | 67 | episode progress, step / episode_steps | [0, 1] |
+//! | 68 | the next action's DMP dimensions are read (first step, parameters free) | 0 / 1 |
+//!
+//! Component 68 is the environment's [`ActionGate`](crate::env::ActionGate) for the 12 DMP
+//! dimensions: at every other step they do nothing.
 //!
 //! Episode ends (DESIGN.md): success (part seated, position error < tolerance, orientation error
 //! < tolerance) terminates; a collision (any wrench component over the task's limit, or a
@@ -43,7 +47,10 @@ use shared::messages::{
 };
 
 /// Observation length (see the module docs).
-pub const OBSERVATION_DIM: usize = 6 + 6 + 6 + 6 * WRENCH_HISTORY_LEN + DMP_PARAMS + 2;
+pub const OBSERVATION_DIM: usize = 6 + 6 + 6 + 6 * WRENCH_HISTORY_LEN + DMP_PARAMS + 3;
+
+/// Observation component saying whether the next action's DMP dimensions are read.
+pub const DMP_GATE_INDEX: usize = OBSERVATION_DIM - 1;
 
 const TWIST_SCALE: [f64; 6] = [0.5, 0.5, 0.5, 1.57, 1.57, 1.57];
 
@@ -187,7 +194,7 @@ impl InsertionCore {
     /// shape). At the first step Algorithm 1 decides whether its DMP dimensions shape the
     /// episode's profile.
     pub(crate) fn action_message(&mut self, action: &[f32]) -> Result<Action, EnvError> {
-        if self.step == 0 && self.subgoals.uses_dmp_params() && !self.modular.is_frozen() {
+        if self.reads_dmp_params() {
             // Algorithm 1: the DMP dimensions of the first action of an episode shape its profile.
             let proposed: [f64; DMP_PARAMS] =
                 std::array::from_fn(|i| f64::from(action[CONTROLLER_ACTION_DIM + i]));
@@ -318,6 +325,22 @@ impl InsertionCore {
         }
         put(if self.modular.is_frozen() { 1.0 } else { 0.0 });
         put(f64::from(self.step) / f64::from(self.task.episode_steps));
+        put(if self.reads_dmp_params() { 1.0 } else { 0.0 });
+    }
+
+    /// True if the next action's DMP dimensions shape the episode (Algorithm 1).
+    fn reads_dmp_params(&self) -> bool {
+        self.step == 0 && self.subgoals.uses_dmp_params() && !self.modular.is_frozen()
+    }
+
+    /// The gate of the DMP dimensions, for methods that have them.
+    pub(crate) fn action_gate(&self) -> Option<crate::env::ActionGate> {
+        self.subgoals
+            .uses_dmp_params()
+            .then(|| crate::env::ActionGate {
+                obs_index: DMP_GATE_INDEX,
+                dims: CONTROLLER_ACTION_DIM..CONTROLLER_ACTION_DIM + DMP_PARAMS,
+            })
     }
 
     /// Algorithm 1's state and the episode counter, tagged `format`.
@@ -458,6 +481,10 @@ impl Environment for LocalInsertionEnv {
         &self.core.act_spec
     }
 
+    fn action_gate(&self) -> Option<crate::env::ActionGate> {
+        self.core.action_gate()
+    }
+
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
         check_shapes(self, None, obs)?;
         if let Some(seed) = seed {
@@ -580,6 +607,9 @@ impl Environment for InsertionEnv {
     }
     fn action_spec(&self) -> &BoxSpec {
         both!(self, e => e.action_spec())
+    }
+    fn action_gate(&self) -> Option<crate::env::ActionGate> {
+        both!(self, e => e.action_gate())
     }
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
         both!(self, e => e.reset(seed, obs))

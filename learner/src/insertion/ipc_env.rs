@@ -403,6 +403,10 @@ impl Environment for IpcInsertionEnv {
         &self.core.act_spec
     }
 
+    fn action_gate(&self) -> Option<crate::env::ActionGate> {
+        self.core.action_gate()
+    }
+
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
         check_shapes(self, None, obs)?;
         if let Some(seed) = seed {

@@ -120,6 +120,8 @@ pub struct Sac {
     /// The prior action and the regulariser's per-dimension factors, each `[1, |A|]`.
     prior: Option<(Tensor, Tensor)>,
     prior_dims_sum: f64,
+    /// The environment's gate of state-dependent action dimensions (set by the trainer).
+    pub gate: Option<crate::env::ActionGate>,
     noise_buf: Vec<f32>,
     act_buf: Vec<f32>,
     act_noise: Vec<f32>,
@@ -189,6 +191,7 @@ impl Sac {
             updates: 0,
             prior,
             prior_dims_sum,
+            gate: None,
             noise_buf: Vec::new(),
             act_buf: Vec::new(),
             act_noise: Vec::new(),
@@ -263,6 +266,7 @@ impl Sac {
 
         let target = tch::no_grad(|| {
             let (a_next, logp_next) = self.actor.sample(&batch.next_obs, &noise.get(1));
+            let a_next = self.gated(&a_next, &batch.next_obs);
             let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
             td_target(
                 &batch.rewards,
@@ -273,13 +277,16 @@ impl Sac {
                 alpha,
             )
         });
-        let q = self.critic.forward(&batch.obs, &batch.actions);
+        let q = self
+            .critic
+            .forward(&batch.obs, &self.gated(&batch.actions, &batch.obs));
         // 0.5 * sum_k mse(Q_k, y) over the two critics = mean over both of (Q - y)^2.
         let critic_loss = (q - target.unsqueeze(0)).square().mean(Kind::Float);
         self.critic_opt.backward_step(&critic_loss);
 
         let (mut actor_loss, mut q_pi_mean, mut prior_deviation) = (0.0, 0.0, 0.0);
         if train_actor {
+            let a_pi = self.gated(&a_pi, &batch.obs);
             let q_pi = TwinCritic::min_q(&self.critic.forward_with(&batch.obs, &a_pi, true));
             let mut loss = (logp_pi * alpha - &q_pi).mean(Kind::Float);
             q_pi_mean = q_pi.mean(Kind::Float).double_value(&[]);
@@ -315,6 +322,26 @@ impl Sac {
             q_pi: q_pi_mean,
             prior_deviation,
         }
+    }
+
+    /// `act` `[batch, |A|]` as the critics see it: the gated dimensions times the gate's
+    /// observation component (unchanged without a gate).
+    pub(crate) fn gated(&self, act: &Tensor, obs: &Tensor) -> Tensor {
+        let Some(g) = &self.gate else {
+            return act.shallow_clone();
+        };
+        let b = act.size()[0];
+        let (lo, n) = (g.dims.start as i64, g.dims.len() as i64);
+        let options = (act.kind(), act.device());
+        let mask = Tensor::cat(
+            &[
+                Tensor::ones([b, lo], options),
+                obs.narrow(1, g.obs_index as i64, 1).expand([b, n], false),
+                Tensor::ones([b, self.act_dim - lo - n], options),
+            ],
+            1,
+        );
+        act * mask
     }
 
     /// The prior regulariser's weight at the next actor update (`prior_weight`, faded linearly
@@ -445,6 +472,31 @@ mod tests {
                 .params()
                 .iter()
                 .all(|p| !p.requires_grad())
+        );
+    }
+
+    /// With a gate, the critics see the gated dimensions only where the gate's observation
+    /// component is 1: elsewhere two actions that differ only there have the same value.
+    #[test]
+    fn gated_dimensions_reach_the_critics_only_where_the_gate_is_open() {
+        let mut sac = Sac::new(&small_cfg(), 2, 3, 0);
+        sac.gate = Some(crate::env::ActionGate {
+            obs_index: 1,
+            dims: 1..3,
+        });
+        let obs = |gate: f32| Tensor::from_slice(&[0.3f32, gate]).view([1, 2]);
+        let a1 = Tensor::from_slice(&[0.2f32, -0.9, 0.4]).view([1, 3]);
+        let a2 = Tensor::from_slice(&[0.2f32, 0.7, -0.6]).view([1, 3]);
+        let q = |o: &Tensor, a: &Tensor| {
+            let g = sac.gated(a, o);
+            Vec::<f32>::try_from(sac.critic.forward(o, &g).view([-1])).unwrap()
+        };
+        assert_eq!(q(&obs(0.0), &a1), q(&obs(0.0), &a2));
+        assert_ne!(q(&obs(1.0), &a1), q(&obs(1.0), &a2));
+        let g = sac.gated(&a1, &obs(0.0));
+        assert_eq!(
+            Vec::<f32>::try_from(g.view([-1])).unwrap(),
+            vec![0.2, 0.0, 0.0]
         );
     }
 

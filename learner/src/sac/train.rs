@@ -60,8 +60,10 @@ impl<E: Environment> Trainer<E> {
         let a = env.action_spec().dim();
         // Capacity as configured; pages of the preallocated buffer are touched only as it fills.
         let capacity = usize::try_from(cfg.buffer_capacity).unwrap_or(usize::MAX);
+        let mut agent = Sac::new(cfg, o, a, seed);
+        agent.gate = env.action_gate();
         Self {
-            agent: Sac::new(cfg, o, a, seed),
+            agent,
             buffer: ReplayBuffer::new(capacity, o, a),
             counters: Counters::default(),
             obs: vec![0.0; o],

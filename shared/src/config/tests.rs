@@ -85,7 +85,9 @@ fn bad_enum_value_is_named() {
 fn shipped_configs_parse() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     load::<ControllerConfig>(root.join("controller.toml")).unwrap();
-    load::<LearnerConfig>(root.join("learner.toml")).unwrap();
+    // learner.toml documents the built-in defaults: it must not drift from them.
+    let learner = load::<LearnerConfig>(root.join("learner.toml")).unwrap();
+    assert_eq!(learner, LearnerConfig::default());
 }
 
 #[test]
