@@ -39,7 +39,8 @@ use shared::messages::CONTROLLER_ACTION_DIM;
 pub struct Gains {
     /// K_p^p, 1/s.
     pub kp_pos: [f64; 6],
-    /// K_d^p = 2 sqrt(K_p^p) (the paper's choice; applied to the measured twist, dimensionless).
+    /// K_d^p = 2 sqrt(K_p^p) (the paper's choice), or `kd_pos_ratio * K_p^p` when configured;
+    /// applied to the measured twist, dimensionless.
     pub kd_pos: [f64; 6],
     /// K_p^f, (m/s)/N for forces, (rad/s)/Nm for torques.
     pub kp_force: [f64; 6],
@@ -97,7 +98,10 @@ impl GainMap {
         for i in 0..6 {
             g.motion[i] = a(i) * c.max_action_twist[i];
             g.kp_pos[i] = c.kp_pos_base[i] * kp_scale;
-            g.kd_pos[i] = 2.0 * g.kp_pos[i].sqrt();
+            g.kd_pos[i] = match c.kd_pos_ratio {
+                Some(ratio) => ratio * g.kp_pos[i],
+                None => 2.0 * g.kp_pos[i].sqrt(),
+            };
             g.kp_force[i] = c.kp_force_base[i] * kf_scale;
             g.ki_force[i] = c.ki_force_ratio * g.kp_force[i];
             g.selection[i] = 0.5 * (a(8 + i) + 1.0);
@@ -323,6 +327,23 @@ mod tests {
         let gc = GainConfig::default();
         let sc = SafetyConfig::default();
         (ControlLaw::new(&gc, &sc, 0.002), GainMap::new(&gc))
+    }
+
+    #[test]
+    fn kd_pos_ratio_replaces_the_square_root_rule() {
+        let config = GainConfig {
+            kd_pos_ratio: Some(0.1),
+            ..GainConfig::default()
+        };
+        let map = GainMap::new(&config);
+        let mut a = [0.0; CONTROLLER_ACTION_DIM];
+        a[6] = 0.5;
+        let g = map.map(&a);
+        for i in 0..6 {
+            assert!((g.kd_pos[i] - 0.1 * g.kp_pos[i]).abs() < 1e-12);
+        }
+        let paper = GainMap::new(&GainConfig::default()).map(&a);
+        assert!((paper.kd_pos[0] - 2.0 * paper.kp_pos[0].sqrt()).abs() < 1e-12);
     }
 
     #[test]

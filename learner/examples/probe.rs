@@ -6,7 +6,9 @@
 //! ```
 //!
 //! - `agent`: `admp`, `demo`, `none`, `vanilla` (the IL agents of `learner train`), or `rollout`:
-//!   follow the base task's first DMP, rolled out from the episode's start, open loop in time.
+//!   follow the base task's first DMP, rolled out from the episode's start, open loop in time;
+//!   or `plan`: the scripted expert's own plan for the task from the episode's start, 25 ticks
+//!   of it per RL step (the best any subgoal policy can hand this controller).
 //! - `policy`: the 14 controller dimensions of every action:
 //!   `zero` (all 0: S = 0.5, base gains), `pos` (S = 1, base gains), `kp` (S = 1, K_p^p action =
 //!   `param`), `noisy` (tanh(mu + param * n), n ~ N(0, 1) per step, mu = S 0.95, base gains),
@@ -14,6 +16,8 @@
 //!   `PROBE_KF`). A `+rdmp` suffix draws the 12 DMP dimensions uniformly per episode (else 0).
 //! - `PROBE_NOISE_DIMS=lo-hi` limits `noisy`'s noise to controller dimensions lo..hi (a_p is
 //!   0-6, the gains 6-8, S 8-14).
+//! - `PROBE_TRACE=1` prints every step's pose, wrench and insertion depth.
+//! - `PROBE_CONFIG=<learner.toml>` starts from that config instead of the built-in defaults.
 //! - `PROBE_FINETUNE=<steps>` overrides `hgcil.finetune_steps`; `PROBE_DMP=d1,..,d12` fixes the
 //!   12 DMP dimensions of every episode (e.g. parameters that once succeeded).
 //!
@@ -60,6 +64,7 @@ fn env_value(name: &str) -> anyhow::Result<f32> {
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     // `noisy` perturbs the controller dimensions in PROBE_NOISE_DIMS=lo-hi (default 0-14).
+    let trace = std::env::var("PROBE_TRACE").is_ok();
     let noise_dims = match std::env::var("PROBE_NOISE_DIMS") {
         Ok(r) => {
             let (lo, hi) = r
@@ -82,13 +87,17 @@ fn main() -> anyhow::Result<()> {
         "admp" => Method::Admp,
         "demo" => Method::Demo,
         "none" => Method::None,
-        "vanilla" | "rollout" => Method::Vanilla,
+        "vanilla" | "rollout" | "plan" => Method::Vanilla,
         m => bail!("unknown agent `{m}`"),
+    };
+    let base = match std::env::var("PROBE_CONFIG") {
+        Ok(path) => shared::config::load::<LearnerConfig>(&path)?,
+        Err(_) => LearnerConfig::default(),
     };
     let mut cfg = LearnerConfig {
         task,
         method,
-        ..LearnerConfig::default()
+        ..base
     };
     if let Ok(v) = std::env::var("PROBE_FINETUNE") {
         cfg.hgcil.finetune_steps = v.parse().context("PROBE_FINETUNE")?;
@@ -101,6 +110,23 @@ fn main() -> anyhow::Result<()> {
         let follower = RolloutFollower {
             admp: Admp::fit(&demos, &cfg.dmp)?,
             path: Vec::new(),
+            step: 0,
+        };
+        LocalInsertionEnv::new(
+            task,
+            &controller_cfg,
+            cfg.reward.clone(),
+            ModularLearning::new(&cfg.modular),
+            Box::new(follower),
+            cfg.seed,
+        )?
+    } else if agent == "plan" {
+        let task = sim::load_task(&cfg.task)?;
+        let sim = sim::Sim::new(&task, cfg.seed)?;
+        let follower = PlanFollower {
+            expert: sim::expert::Expert::new(&sim)?,
+            sim,
+            plan: Vec::new(),
             step: 0,
         };
         LocalInsertionEnv::new(
@@ -138,7 +164,9 @@ fn main() -> anyhow::Result<()> {
             dmp.len() == act_dim.saturating_sub(14),
             "PROBE_DMP needs 12 values"
         );
+        let mut t_step = 0u32;
         loop {
+            t_step += 1;
             let mut a = vec![0f32; act_dim];
             match controller_policy.as_str() {
                 "zero" => {}
@@ -172,6 +200,29 @@ fn main() -> anyhow::Result<()> {
             }
             a[14..].copy_from_slice(&dmp);
             let t = env.step(&a, &mut obs)?;
+            if trace {
+                let s = env.sim().sensors();
+                let (p, w) = (s.pose.position, s.wrench);
+                let (roll, pitch, yaw) = s.pose.orientation.euler_angles();
+                println!(
+                    "  step {:3} pos [{:.4} {:.4} {:.4}] rpy [{:5.1} {:5.1} {:5.1}] deg wrench \
+                     [{:6.1} {:6.1} {:6.1} | {:5.2} {:5.2} {:5.2}] depth {:.4}",
+                    t_step,
+                    p.x,
+                    p.y,
+                    p.z,
+                    roll.to_degrees(),
+                    pitch.to_degrees(),
+                    yaw.to_degrees(),
+                    w[0],
+                    w[1],
+                    w[2],
+                    w[3],
+                    w[4],
+                    w[5],
+                    s.truth.insertion_depth
+                );
+            }
             if t.terminated || t.truncated {
                 let s = *env
                     .last_episode()
@@ -252,5 +303,33 @@ impl SubgoalPolicy for RolloutFollower {
             .iter()
             .find(|(ti, _)| *ti >= t)
             .map_or(*goal, |(_, p)| *p)
+    }
+}
+
+/// The scripted expert's plan from the episode's start, advanced 25 ticks per RL step.
+struct PlanFollower {
+    expert: sim::expert::Expert,
+    sim: sim::Sim,
+    plan: Vec<Pose>,
+    step: usize,
+}
+
+impl SubgoalPolicy for PlanFollower {
+    fn name(&self) -> &str {
+        "plan"
+    }
+    fn uses_dmp_params(&self) -> bool {
+        false
+    }
+    fn begin_episode(&mut self, start: &Pose, _: &Pose, _: &[f64; 12]) -> anyhow::Result<()> {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        self.plan = self.expert.plan(&self.sim, start, &mut rng, false).commands;
+        self.step = 0;
+        Ok(())
+    }
+    fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
+        self.step += 1;
+        let i = self.step * shared::TICKS_PER_ACTION as usize;
+        self.plan.get(i).copied().unwrap_or(*goal)
     }
 }

@@ -352,3 +352,45 @@ fn dmp_gate_is_open_only_at_the_first_step() {
             .is_none()
     );
 }
+
+/// The scripted expert's own plan, handed to the law as subgoals (25 ticks per RL step, position
+/// control at the base gains): with the paper's K_d^p = 2 sqrt(K_p^p) the arm lags the plan by
+/// about a millimetre and the doubled part's toe (0.4 mm clearance) jams on the pocket's edge;
+/// with `kd_pos_ratio = 0.1` (the co-author's 2022 controller) every start inserts.
+#[test]
+fn damping_decides_whether_the_law_can_follow_the_expert_into_l_a4() {
+    let run = |kd_pos_ratio: Option<f64>, seed: u64| {
+        let task = sim::load_task("l-a4").unwrap();
+        let sim = sim::Sim::new(&task, seed).unwrap();
+        let follower = PlanFollower {
+            expert: sim::expert::Expert::new(&sim).unwrap(),
+            sim,
+            plan: Vec::new(),
+            step: 0,
+        };
+        let mut controller = ControllerConfig::default();
+        controller.gains.kd_pos_ratio = kd_pos_ratio;
+        let mut env = LocalInsertionEnv::new(
+            task,
+            &controller,
+            RewardConfig::default(),
+            ModularLearning::new(&ModularConfig::default()),
+            Box::new(follower),
+            seed,
+        )
+        .unwrap();
+        let mut obs = vec![0.0f32; OBSERVATION_DIM];
+        env.reset(Some(seed), &mut obs).unwrap();
+        let mut action = vec![0.0f32; 14];
+        action[8..14].fill(1.0);
+        while {
+            let t = env.step(&action, &mut obs).unwrap();
+            !(t.terminated || t.truncated)
+        } {}
+        env.last_episode().unwrap().end
+    };
+    for seed in 0..3 {
+        assert_eq!(run(Some(0.1), seed), EpisodeEnd::Success, "seed {seed}");
+        assert_ne!(run(None, seed), EpisodeEnd::Success, "seed {seed}");
+    }
+}

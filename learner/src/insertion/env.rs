@@ -337,7 +337,7 @@ impl InsertionCore {
     pub(crate) fn action_gate(&self) -> Option<crate::env::ActionGate> {
         self.subgoals
             .uses_dmp_params()
-            .then(|| crate::env::ActionGate {
+            .then_some(crate::env::ActionGate {
                 obs_index: DMP_GATE_INDEX,
                 dims: CONTROLLER_ACTION_DIM..CONTROLLER_ACTION_DIM + DMP_PARAMS,
             })
