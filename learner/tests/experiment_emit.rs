@@ -69,8 +69,10 @@ fn slurm_scripts_pass_bash_n_with_one_array_task_per_run() {
     for (name, n) in [
         ("smoke.toml", 4),
         ("fig6.toml", 15),
+        ("fig6-30k.toml", 15),
         ("fig7.toml", 30),
         ("ablations.toml", 24),
+        ("ablations-15k.toml", 24),
         ("table1.toml", 25),
     ] {
         let script = emit(&["--spec", &spec(name), "--format", "slurm"]);
