@@ -17,7 +17,8 @@
 //! - `PROBE_NOISE_DIMS=lo-hi` limits `noisy`'s noise to controller dimensions lo..hi (a_p is
 //!   0-6, the gains 6-8, S 8-14).
 //! - `PROBE_TRACE=1` prints every step's pose, wrench and insertion depth.
-//! - `PROBE_CONFIG=<learner.toml>` starts from that config instead of the built-in defaults.
+//! - `PROBE_CONFIG=<learner.toml>` starts from that config instead of the built-in defaults;
+//!   `PROBE_CONTROLLER=<controller.toml>` likewise for the controller (gains, damping).
 //! - `PROBE_FINETUNE=<steps>` overrides `hgcil.finetune_steps`; `PROBE_DMP=d1,..,d12` fixes the
 //!   12 DMP dimensions of every episode (e.g. parameters that once succeeded).
 //!
@@ -102,7 +103,10 @@ fn main() -> anyhow::Result<()> {
     if let Ok(v) = std::env::var("PROBE_FINETUNE") {
         cfg.hgcil.finetune_steps = v.parse().context("PROBE_FINETUNE")?;
     }
-    let controller_cfg = ControllerConfig::default();
+    let controller_cfg = match std::env::var("PROBE_CONTROLLER") {
+        Ok(path) => shared::config::load::<ControllerConfig>(&path)?,
+        Err(_) => ControllerConfig::default(),
+    };
     let mut env = if agent == "rollout" {
         let task = sim::load_task(&cfg.task)?;
         let base = sim::load_task(task.base_task.as_deref().unwrap_or(&task.name))?;
