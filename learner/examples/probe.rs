@@ -33,7 +33,7 @@ use learner::insertion::build::build_env;
 use learner::insertion::env::{EpisodeEnd, LocalInsertionEnv};
 use learner::insertion::il_agent::expert_demonstrations;
 use learner::insertion::modular::ModularLearning;
-use learner::insertion::subgoal::SubgoalPolicy;
+use learner::insertion::subgoal::{ExpertPlan, SubgoalPolicy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::Pose;
@@ -107,42 +107,30 @@ fn main() -> anyhow::Result<()> {
         Ok(path) => shared::config::load::<ControllerConfig>(&path)?,
         Err(_) => ControllerConfig::default(),
     };
-    let mut env = if agent == "rollout" {
-        let task = sim::load_task(&cfg.task)?;
-        let base = sim::load_task(task.base_task.as_deref().unwrap_or(&task.name))?;
-        let demos = expert_demonstrations(&base, 6, cfg.seed)?;
-        let follower = RolloutFollower {
-            admp: Admp::fit(&demos, &cfg.dmp)?,
-            path: Vec::new(),
-            step: 0,
-        };
-        LocalInsertionEnv::new(
+    let task = sim::load_task(&cfg.task)?;
+    let own_subgoals: Option<Box<dyn SubgoalPolicy + Send>> = match agent.as_str() {
+        "rollout" => {
+            let base = sim::load_task(task.base_task.as_deref().unwrap_or(&task.name))?;
+            let demos = expert_demonstrations(&base, 6, cfg.seed)?;
+            Some(Box::new(RolloutFollower {
+                admp: Admp::fit(&demos, &cfg.dmp)?,
+                path: Vec::new(),
+                step: 0,
+            }))
+        }
+        "plan" => Some(Box::new(ExpertPlan::new(&task, cfg.seed)?)),
+        _ => None,
+    };
+    let mut env = match own_subgoals {
+        Some(subgoals) => LocalInsertionEnv::new(
             task,
             &controller_cfg,
             cfg.reward.clone(),
             ModularLearning::new(&cfg.modular),
-            Box::new(follower),
+            subgoals,
             cfg.seed,
-        )?
-    } else if agent == "plan" {
-        let task = sim::load_task(&cfg.task)?;
-        let sim = sim::Sim::new(&task, cfg.seed)?;
-        let follower = PlanFollower {
-            expert: sim::expert::Expert::new(&sim)?,
-            sim,
-            plan: Vec::new(),
-            step: 0,
-        };
-        LocalInsertionEnv::new(
-            task,
-            &controller_cfg,
-            cfg.reward.clone(),
-            ModularLearning::new(&cfg.modular),
-            Box::new(follower),
-            cfg.seed,
-        )?
-    } else {
-        build_env(&cfg, &controller_cfg)?
+        )?,
+        None => build_env(&cfg, &controller_cfg)?,
     };
     let act_dim = env.action_spec().dim();
     let mut obs = vec![0f32; env.observation_spec().dim()];
@@ -307,33 +295,5 @@ impl SubgoalPolicy for RolloutFollower {
             .iter()
             .find(|(ti, _)| *ti >= t)
             .map_or(*goal, |(_, p)| *p)
-    }
-}
-
-/// The scripted expert's plan from the episode's start, advanced 25 ticks per RL step.
-struct PlanFollower {
-    expert: sim::expert::Expert,
-    sim: sim::Sim,
-    plan: Vec<Pose>,
-    step: usize,
-}
-
-impl SubgoalPolicy for PlanFollower {
-    fn name(&self) -> &str {
-        "plan"
-    }
-    fn uses_dmp_params(&self) -> bool {
-        false
-    }
-    fn begin_episode(&mut self, start: &Pose, _: &Pose, _: &[f64; 12]) -> anyhow::Result<()> {
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        self.plan = self.expert.plan(&self.sim, start, &mut rng, false).commands;
-        self.step = 0;
-        Ok(())
-    }
-    fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
-        self.step += 1;
-        let i = self.step * shared::TICKS_PER_ACTION as usize;
-        self.plan.get(i).copied().unwrap_or(*goal)
     }
 }

@@ -3,8 +3,7 @@
 use learner::env::Environment;
 use learner::insertion::env::{EpisodeEnd, LocalInsertionEnv, OBSERVATION_DIM};
 use learner::insertion::modular::{DMP_PARAMS, ModularLearning};
-use learner::insertion::subgoal::{GoalAsSubgoal, SubgoalPolicy};
-use rand::SeedableRng;
+use learner::insertion::subgoal::{ExpertPlan, GoalAsSubgoal, SubgoalPolicy};
 use shared::Pose;
 use shared::config::{ControllerConfig, ModularConfig, RewardConfig};
 
@@ -83,51 +82,10 @@ fn same_seed_same_episode() {
     assert_ne!(a.0, run(12).0, "another seed draws another start pose");
 }
 
-/// Feeds the controller the expert's planned path, 25 ticks of plan per RL step: the law tracks
-/// it through the real contact, and the environment must report the success.
-struct PlanFollower {
-    expert: sim::expert::Expert,
-    sim: sim::Sim,
-    plan: Vec<Pose>,
-    step: usize,
-}
-
-impl SubgoalPolicy for PlanFollower {
-    fn name(&self) -> &str {
-        "plan"
-    }
-    fn uses_dmp_params(&self) -> bool {
-        false
-    }
-    fn begin_episode(
-        &mut self,
-        start: &Pose,
-        _: &Pose,
-        _: &[f64; DMP_PARAMS],
-    ) -> anyhow::Result<()> {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        self.plan = self.expert.plan(&self.sim, start, &mut rng, false).commands;
-        self.step = 0;
-        Ok(())
-    }
-    fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
-        self.step += 1;
-        let i = self.step * shared::TICKS_PER_ACTION as usize;
-        self.plan.get(i).copied().unwrap_or(*goal)
-    }
-}
-
 #[test]
 fn following_the_expert_path_succeeds() {
     let task = sim::load_task("l-a1").unwrap();
-    let sim = sim::Sim::new(&task, 5).unwrap();
-    let expert = sim::expert::Expert::new(&sim).unwrap();
-    let follower = PlanFollower {
-        expert,
-        sim,
-        plan: Vec::new(),
-        step: 0,
-    };
+    let follower = ExpertPlan::new(&task, 5).unwrap();
     let mut env = env_with("l-a1", Box::new(follower), 5);
     let mut obs = vec![0.0f32; OBSERVATION_DIM];
     env.reset(Some(5), &mut obs).unwrap();
@@ -181,13 +139,7 @@ fn algorithm_1_state_survives_a_checkpoint() {
     use learner::sac::Trainer;
     let follower = |seed| {
         let task = sim::load_task("l-a1").unwrap();
-        let sim = sim::Sim::new(&task, seed).unwrap();
-        PlanFollower {
-            expert: sim::expert::Expert::new(&sim).unwrap(),
-            sim,
-            plan: Vec::new(),
-            step: 0,
-        }
+        ExpertPlan::new(&task, seed).unwrap()
     };
     let mut env = env_with("l-a1", Box::new(follower(5)), 5);
     let mut obs = vec![0.0f32; OBSERVATION_DIM];
@@ -361,13 +313,7 @@ fn dmp_gate_is_open_only_at_the_first_step() {
 fn damping_decides_whether_the_law_can_follow_the_expert_into_l_a4() {
     let run = |kd_pos_ratio: Option<f64>, seed: u64| {
         let task = sim::load_task("l-a4").unwrap();
-        let sim = sim::Sim::new(&task, seed).unwrap();
-        let follower = PlanFollower {
-            expert: sim::expert::Expert::new(&sim).unwrap(),
-            sim,
-            plan: Vec::new(),
-            step: 0,
-        };
+        let follower = ExpertPlan::new(&task, seed).unwrap();
         let mut controller = ControllerConfig::default();
         controller.gains.kd_pos_ratio = kd_pos_ratio;
         let mut env = LocalInsertionEnv::new(

@@ -44,3 +44,54 @@ impl SubgoalPolicy for GoalAsSubgoal {
         *goal
     }
 }
+
+/// The scripted expert's own plan for the task, from the episode's start, advanced one RL step
+/// (25 control ticks of the plan) per call: the best subgoals this controller can be handed, for
+/// separating "the controller cannot follow a good path" from "the IL agent's path is wrong"
+/// (the `plan` agent of the `probe` example, and tests).
+pub struct ExpertPlan {
+    expert: sim::expert::Expert,
+    sim: sim::Sim,
+    plan: Vec<Pose>,
+    step: usize,
+}
+
+impl ExpertPlan {
+    /// The expert of `task`, planning in a simulator seeded with `seed` (the plan itself is
+    /// noise-free and does not depend on the seed).
+    pub fn new(task: &shared::config::TaskConfig, seed: u64) -> anyhow::Result<Self> {
+        let sim = sim::Sim::new(task, seed)?;
+        Ok(Self {
+            expert: sim::expert::Expert::new(&sim)?,
+            sim,
+            plan: Vec::new(),
+            step: 0,
+        })
+    }
+}
+
+impl SubgoalPolicy for ExpertPlan {
+    fn name(&self) -> &str {
+        "expert-plan"
+    }
+    fn uses_dmp_params(&self) -> bool {
+        false
+    }
+    fn begin_episode(
+        &mut self,
+        start: &Pose,
+        _: &Pose,
+        _: &[f64; DMP_PARAMS],
+    ) -> anyhow::Result<()> {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        self.plan = self.expert.plan(&self.sim, start, &mut rng, false).commands;
+        self.step = 0;
+        Ok(())
+    }
+    fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
+        self.step += 1;
+        let i = self.step * shared::TICKS_PER_ACTION as usize;
+        self.plan.get(i).copied().unwrap_or(*goal)
+    }
+}
