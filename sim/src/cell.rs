@@ -1,8 +1,8 @@
 //! The simulated cell: a kinematic flange driven by the [`Servo`] model, a compliant 6-axis wrist
 //! (a force-based motor joint) holding the part, and the fixture as static colliders.
 //!
-//! The rapier world is the fixture frame (the base frame shifted to `groove.origin`) so that the
-//! f32 physics works with millimetre-sized numbers near the contact, not with 0.35 m offsets.
+//! The rapier world is the fixture frame (the base frame shifted to `groove.origin`), so the
+//! physics works with millimetre-sized numbers near the contact, not with 0.35 m offsets.
 
 use crate::geometry::{TaskGeometry, from_rpose, from_rvec, to_rpose};
 use crate::sensor::FtSensor;
@@ -104,18 +104,18 @@ impl Sim {
         let geometry = TaskGeometry::new(task)?;
         let c = &task.contact;
         let mut params = IntegrationParameters {
-            dt: CONTROL_PERIOD_S as f32,
+            dt: CONTROL_PERIOD_S,
             num_solver_iterations: c.substeps.max(1) as usize,
             // Recycling keeps last step's contact points while bodies move little; at a 1 mm
             // hole entrance the stale points jam the part (notes/crates.md).
             contact_recycling: false,
             length_unit: 1.0,
-            normalized_allowed_linear_error: c.allowed_penetration as f32,
-            normalized_prediction_distance: c.prediction_distance as f32,
-            normalized_max_corrective_velocity: c.max_corrective_velocity as f32,
+            normalized_allowed_linear_error: c.allowed_penetration,
+            normalized_prediction_distance: c.prediction_distance,
+            normalized_max_corrective_velocity: c.max_corrective_velocity,
             ..IntegrationParameters::default()
         };
-        let soft = SpringCoefficients::new(c.natural_frequency_hz as f32, c.damping_ratio as f32);
+        let soft = SpringCoefficients::new(c.natural_frequency_hz, c.damping_ratio);
         params.contact_softness = soft;
         params.static_contact_softness = soft;
 
@@ -129,7 +129,7 @@ impl Sim {
             colliders.insert(
                 ColliderBuilder::new(shape)
                     .position(pose)
-                    .friction(task.groove.friction as f32)
+                    .friction(task.groove.friction)
                     .contact_skin(0.0)
                     .build(),
             );
@@ -158,8 +158,8 @@ impl Sim {
                 colliders.insert_with_parent(
                     ColliderBuilder::new(shape)
                         .position(pose)
-                        .density(density as f32)
-                        .friction(task.part.friction as f32)
+                        .density(density)
+                        .friction(task.part.friction)
                         .contact_skin(0.0)
                         .build(),
                     part,
@@ -183,11 +183,11 @@ impl Sim {
         ] {
             joint = joint
                 .motor_model(axis, MotorModel::ForceBased)
-                .motor_position(axis, 0.0, k as f32, d as f32);
+                .motor_position(axis, 0.0, k, d);
         }
         impulse_joints.insert(flange, part, joint.build(), true);
 
-        let part_mass = bodies[part].mass() as f64;
+        let part_mass = bodies[part].mass();
         let servo = Servo::new(&task.servo, geometry.to_base(&start));
         let sensors = Sensors {
             time_s: 0.0,
@@ -205,7 +205,7 @@ impl Sim {
         let mut sim = Sim {
             task: task.clone(),
             params,
-            gravity: rapier3d::math::Vector::new(0.0, 0.0, -GRAVITY as f32),
+            gravity: rapier3d::math::Vector::new(0.0, 0.0, -GRAVITY),
             pipeline: PhysicsPipeline::new(),
             bodies,
             colliders,
@@ -463,9 +463,9 @@ impl Sim {
                     let n = from_rvec(m.data.normal);
                     for pt in &m.points {
                         if pt.dist < 0.0 {
-                            max_pen = max_pen.max(-pt.dist as f64);
+                            max_pen = max_pen.max(-pt.dist);
                         }
-                        let imp = pt.data.impulse as f64;
+                        let imp = pt.data.impulse;
                         if imp == 0.0 {
                             continue;
                         }

@@ -77,9 +77,9 @@ impl Piece {
             let q = UnitQuaternion::from_matrix(&rot);
             let pose = RPose::from_parts(to_rvec(&c), to_rquat(&q));
             let shape = SharedShape::cuboid(
-                (edges[0].norm() / 2.0) as f32,
-                (edges[1].norm() / 2.0) as f32,
-                (edges[2].norm() / 2.0) as f32,
+                edges[0].norm() / 2.0,
+                edges[1].norm() / 2.0,
+                edges[2].norm() / 2.0,
             );
             (pose, shape)
         } else {
@@ -287,21 +287,19 @@ impl TaskGeometry {
 }
 
 pub(crate) fn to_rvec(v: &Vector3<f64>) -> RVec {
-    RVec::new(v.x as f32, v.y as f32, v.z as f32)
+    RVec::new(v.x, v.y, v.z)
 }
 
 pub(crate) fn to_rquat(q: &UnitQuaternion<f64>) -> Rotation {
-    Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32).normalize()
+    Rotation::from_xyzw(q.i, q.j, q.k, q.w).normalize()
 }
 
 pub(crate) fn from_rvec(v: RVec) -> Vector3<f64> {
-    Vector3::new(v.x as f64, v.y as f64, v.z as f64)
+    Vector3::new(v.x, v.y, v.z)
 }
 
 pub(crate) fn from_rquat(q: Rotation) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        q.w as f64, q.x as f64, q.y as f64, q.z as f64,
-    ))
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z))
 }
 
 /// Fixture-frame `shared::Pose` -> rapier pose.
@@ -311,4 +309,39 @@ pub(crate) fn to_rpose(p: &Pose) -> RPose {
 
 pub(crate) fn from_rpose(p: &RPose) -> Pose {
     Pose::new(from_rvec(p.translation), from_rquat(p.rotation))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rapier3d::parry::query;
+
+    /// Two sheared pieces side by side, `gap` apart along x, as the physics sees them: the
+    /// distance query must see the gap. (In f32, parry's GJK reports 0 below about a millimetre
+    /// and intersection at 0.5 mm, which is why the simulator is built on rapier3d-f64.)
+    #[test]
+    fn sheared_pieces_keep_submillimetre_gaps() {
+        let shear = |c: &Vector3<f64>| Vector3::new(c.x - 0.2 * c.z, c.y, c.z);
+        for gap in [0.001, 0.0005, 0.0002] {
+            let a = Piece::from_box([-0.01, -0.0025, -0.003], [0.01, 0.0025, 0.003]).mapped(shear);
+            let b = Piece::from_box([0.01 + gap, -0.0025, -0.003], [0.03 + gap, 0.0025, 0.003])
+                .mapped(shear);
+            let (pose_a, shape_a) = a.shape();
+            let (pose_b, shape_b) = b.shape();
+            assert!(shape_a.as_convex_polyhedron().is_some());
+            let distance = query::distance(&pose_a, shape_a.as_ref(), &pose_b, shape_b.as_ref())
+                .unwrap()
+                .distance;
+            // The facing faces are the planes x - 0.2 z = const, `gap` apart along x.
+            let expected = gap / (1.0f64 + 0.04).sqrt();
+            assert!(
+                (distance - expected).abs() < 1e-7,
+                "gap {gap}: distance {distance}, expected {expected}"
+            );
+            let overlap =
+                query::intersection_test(&pose_a, shape_a.as_ref(), &pose_b, shape_b.as_ref())
+                    .unwrap();
+            assert!(!overlap.intersecting, "gap {gap}");
+        }
+    }
 }
