@@ -39,7 +39,7 @@ use shared::messages::CONTROLLER_ACTION_DIM;
 pub struct Gains {
     /// K_p^p, 1/s.
     pub kp_pos: [f64; 6],
-    /// K_d^p = 2 sqrt(K_p^p) (the paper's choice), or `kd_pos_ratio * K_p^p` when configured;
+    /// K_d^p = `kd_pos_ratio * K_p^p`, or 2 sqrt(K_p^p) (the paper's choice) when configured;
     /// applied to the measured twist, dimensionless.
     pub kd_pos: [f64; 6],
     /// K_p^f, (m/s)/N for forces, (rad/s)/Nm for torques.
@@ -98,9 +98,10 @@ impl GainMap {
         for i in 0..6 {
             g.motion[i] = a(i) * c.max_action_twist[i];
             g.kp_pos[i] = c.kp_pos_base[i] * kp_scale;
-            g.kd_pos[i] = match c.kd_pos_ratio {
-                Some(ratio) => ratio * g.kp_pos[i],
-                None => 2.0 * g.kp_pos[i].sqrt(),
+            g.kd_pos[i] = if c.kd_pos_paper_rule {
+                2.0 * g.kp_pos[i].sqrt()
+            } else {
+                c.kd_pos_ratio * g.kp_pos[i]
             };
             g.kp_force[i] = c.kp_force_base[i] * kf_scale;
             g.ki_force[i] = c.ki_force_ratio * g.kp_force[i];
@@ -330,9 +331,9 @@ mod tests {
     }
 
     #[test]
-    fn kd_pos_ratio_replaces_the_square_root_rule() {
+    fn kd_pos_ratio_or_the_papers_square_root_rule() {
         let config = GainConfig {
-            kd_pos_ratio: Some(0.1),
+            kd_pos_ratio: 0.3,
             ..GainConfig::default()
         };
         let map = GainMap::new(&config);
@@ -340,9 +341,13 @@ mod tests {
         a[6] = 0.5;
         let g = map.map(&a);
         for i in 0..6 {
-            assert!((g.kd_pos[i] - 0.1 * g.kp_pos[i]).abs() < 1e-12);
+            assert!((g.kd_pos[i] - 0.3 * g.kp_pos[i]).abs() < 1e-12);
         }
-        let paper = GainMap::new(&GainConfig::default()).map(&a);
+        let paper = GainMap::new(&GainConfig {
+            kd_pos_paper_rule: true,
+            ..config
+        })
+        .map(&a);
         assert!((paper.kd_pos[0] - 2.0 * paper.kp_pos[0].sqrt()).abs() < 1e-12);
     }
 
@@ -362,7 +367,7 @@ mod tests {
         a[9] = -1.0;
         let g = map.map(&a);
         assert!((g.kp_pos[0] - 25.0).abs() < 1e-12);
-        assert!((g.kd_pos[0] - 10.0).abs() < 1e-12);
+        assert!((g.kd_pos[0] - c.kd_pos_ratio * 25.0).abs() < 1e-12);
         assert!((g.kp_force[0] - c.kp_force_base[0] / 2.0).abs() < 1e-12);
         assert!((g.ki_force[0] - 0.01 * c.kp_force_base[0] / 2.0).abs() < 1e-15);
         assert_eq!(g.motion[0], -c.max_action_twist[0]);

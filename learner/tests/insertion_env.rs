@@ -311,11 +311,11 @@ fn dmp_gate_is_open_only_at_the_first_step() {
 /// with `kd_pos_ratio = 0.1` (the co-author's 2022 controller) every start inserts.
 #[test]
 fn damping_decides_whether_the_law_can_follow_the_expert_into_l_a4() {
-    let run = |kd_pos_ratio: Option<f64>, seed: u64| {
+    let run = |paper_rule: bool, seed: u64| {
         let task = sim::load_task("l-a4").unwrap();
         let follower = ExpertPlan::new(&task, seed).unwrap();
         let mut controller = ControllerConfig::default();
-        controller.gains.kd_pos_ratio = kd_pos_ratio;
+        controller.gains.kd_pos_paper_rule = paper_rule;
         let mut env = LocalInsertionEnv::new(
             task,
             &controller,
@@ -336,7 +336,7 @@ fn damping_decides_whether_the_law_can_follow_the_expert_into_l_a4() {
         env.last_episode().unwrap().end
     };
     for seed in 0..3 {
-        assert_eq!(run(Some(0.1), seed), EpisodeEnd::Success, "seed {seed}");
-        assert_ne!(run(None, seed), EpisodeEnd::Success, "seed {seed}");
+        assert_eq!(run(false, seed), EpisodeEnd::Success, "seed {seed}");
+        assert_ne!(run(true, seed), EpisodeEnd::Success, "seed {seed}");
     }
 }

@@ -258,7 +258,9 @@ fn scripted_action(k: usize, dim: usize) -> Vec<f32> {
     for (i, x) in a[..6].iter_mut().enumerate() {
         *x = 0.2 * (phase + i as f32).sin();
     }
-    a[6] = 0.5 * phase.cos();
+    // Low position gains (K_p 1-2/s): the straight path to the goal reaches the fixture after
+    // some tens of steps instead of a few, so many steps are compared.
+    a[6] = -0.8 + 0.2 * phase.cos();
     a[7] = 0.3 * (1.3 * phase).sin();
     for (i, s) in a[8..14].iter_mut().enumerate() {
         *s = 0.8 + 0.1 * (phase * 0.5 + i as f32).sin();

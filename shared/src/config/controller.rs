@@ -66,11 +66,14 @@ pub struct GainConfig {
     pub force_integral_limit: f64,
     /// Twist offset a_p at action +-1 (m/s x3, rad/s x3).
     pub max_action_twist: [f64; 6],
-    /// K_d^p = `kd_pos_ratio * K_p^p` when set; unset: the paper's 2 sqrt(K_p^p). The law
-    /// commands a twist (a first-order plant), so damping on the measured twist divides the
-    /// effective position gain by 1 + K_d^p: 5.5x at the base gain with 2 sqrt(K_p^p), 1.5x with
-    /// the co-author's 2022 ratio 0.1 (docs/controller.md, "Damping").
-    pub kd_pos_ratio: Option<f64>,
+    /// K_d^p = `kd_pos_ratio * K_p^p` (the co-author's 2022 controller: 0.1). The law commands a
+    /// twist (a first-order plant), so damping on the measured twist divides the effective
+    /// position gain by 1 + K_d^p: 1.5x at the base gain with the ratio 0.1, 5.5x with the
+    /// paper's 2 sqrt(K_p^p) (docs/controller.md, "Damping").
+    pub kd_pos_ratio: f64,
+    /// Use the paper's K_d^p = 2 sqrt(K_p^p) instead of `kd_pos_ratio` (the arm then trails a
+    /// moving subgoal 3.6x farther and cannot follow the expert into l-a2, l-a4, usb or plug).
+    pub kd_pos_paper_rule: bool,
 }
 
 /// Limits the supervisor enforces every tick.
@@ -164,7 +167,8 @@ impl Default for GainConfig {
             ki_force_ratio: 0.01,
             force_integral_limit: 1.0,
             max_action_twist: [0.02, 0.02, 0.02, 0.785, 0.785, 0.785],
-            kd_pos_ratio: None,
+            kd_pos_ratio: 0.1,
+            kd_pos_paper_rule: false,
         }
     }
 }
@@ -250,9 +254,7 @@ impl Validate for GainConfig {
             1000.0,
         );
         v.range_each("max_action_twist", &self.max_action_twist, 0.0, 3.2);
-        if let Some(r) = self.kd_pos_ratio {
-            v.range("kd_pos_ratio", r, 0.0, 10.0);
-        }
+        v.range("kd_pos_ratio", self.kd_pos_ratio, 0.0, 10.0);
     }
 }
 

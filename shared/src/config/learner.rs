@@ -410,13 +410,13 @@ impl Default for DmpConfig {
 
 impl Default for HgcilConfig {
     fn default() -> Self {
-        // W_s spans the whole 50-sample profile (see `window_goal`); the epoch and fine-tuning
-        // budgets keep the one-time training near 30 s and the per-episode fine-tuning near
-        // 0.3 s on a 2-core CPU (docs/trajectory.md).
+        // W_s spans the whole 100-sample profile (see `window_goal`). W_m = 2 (2 % of a
+        // demonstration ahead) keeps the subgoals on the L path: a longer look-ahead cuts the
+        // corner from lowering to sliding, and the toe meets the lip (docs/learning.md).
         Self {
-            profile_len: 50,
-            window_goal: 49,
-            window_subgoal: 5,
+            profile_len: 100,
+            window_goal: 99,
+            window_subgoal: 2,
             hidden: vec![256, 256, 256],
             dropout: 0.1,
             learning_rate: 1e-3,
