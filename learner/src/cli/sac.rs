@@ -128,10 +128,12 @@ fn pendulum(args: PendulumArgs) -> anyhow::Result<()> {
             let lc: LearnerConfig = shared::config::load(p)?;
             (lc.sac, lc.checkpoint_every)
         }
-        None => {
-            let lc = LearnerConfig::default();
-            (lc.sac, lc.checkpoint_every)
-        }
+        // Pendulum validates Stable-Baselines3's SAC itself, without the insertion task's
+        // layer-normalised critics.
+        None => (
+            SacConfig::default(),
+            LearnerConfig::default().checkpoint_every,
+        ),
     };
     let checkpoint_every = args.checkpoint_every.unwrap_or(checkpoint_every);
     if args.cpu {

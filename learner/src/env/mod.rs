@@ -98,6 +98,15 @@ pub trait Environment {
     fn action_gate(&self) -> Option<ActionGate> {
         None
     }
+    /// True if the observation tells the agent how much of the episode is left, so the time
+    /// limit is a real terminal state of the MDP the agent sees and the TD target must not
+    /// bootstrap through it (Pardo et al. 2018, "Time Limits in Reinforcement Learning"): the
+    /// state at the limit never appears as a training input, so a bootstrap there reads an
+    /// untrained extrapolation of the critic. False (the default, Gymnasium's convention for an
+    /// observation without time): truncation bootstraps.
+    fn time_limit_is_terminal(&self) -> bool {
+        false
+    }
     /// The full state (including its random generator), so a checkpoint can resume mid-episode
     /// exactly. `None` (the default) means the environment cannot: a resumed run starts a new
     /// episode instead.

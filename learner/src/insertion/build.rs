@@ -154,6 +154,10 @@ pub fn resolve_sac_config(
             sac.actor_delay = e.actor_delay;
         }
     }
+    // A property of the reward, so it is filled for every method (docs/sac.md, "Bounded targets").
+    if sac.target_max.is_none() {
+        sac.target_max = Some(super::reward::return_upper_bound(&cfg.reward, sac.gamma));
+    }
     for (field, len, allowed) in [
         ("initial_action", sac.initial_action.len(), &[0, dim][..]),
         ("initial_std", sac.initial_std.len(), &[0, 1, dim][..]),

@@ -485,6 +485,11 @@ impl Environment for LocalInsertionEnv {
         self.core.action_gate()
     }
 
+    /// Component 67 is the episode's progress.
+    fn time_limit_is_terminal(&self) -> bool {
+        true
+    }
+
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
         check_shapes(self, None, obs)?;
         if let Some(seed) = seed {
@@ -610,6 +615,9 @@ impl Environment for InsertionEnv {
     }
     fn action_gate(&self) -> Option<crate::env::ActionGate> {
         both!(self, e => e.action_gate())
+    }
+    fn time_limit_is_terminal(&self) -> bool {
+        both!(self, e => e.time_limit_is_terminal())
     }
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
         both!(self, e => e.reset(seed, obs))

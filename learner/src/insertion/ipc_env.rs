@@ -407,6 +407,11 @@ impl Environment for IpcInsertionEnv {
         self.core.action_gate()
     }
 
+    /// Component 67 is the episode's progress.
+    fn time_limit_is_terminal(&self) -> bool {
+        true
+    }
+
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
         check_shapes(self, None, obs)?;
         if let Some(seed) = seed {

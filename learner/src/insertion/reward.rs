@@ -111,9 +111,46 @@ pub fn reward(
     }
 }
 
+/// An upper bound of the discounted return from any state: every step's shaping at its best,
+/// forever, plus the largest one-off bonus. SAC clamps its TD targets to it
+/// (`sac.target_max`), so its critics cannot bootstrap themselves above what the rewards allow.
+pub fn return_upper_bound(config: &RewardConfig, gamma: f64) -> f64 {
+    let best_step = config.pose_weight + config.force_weight - config.step_penalty;
+    let best_bonus = (config.success_reward + config.success_time_bonus)
+        .max(config.collision_reward)
+        .max(0.0);
+    best_step.max(0.0) / (1.0 - gamma) + best_bonus
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// No episode of rewards, the best one included (perfect shaping every step, then success on
+    /// the first step), returns more than the bound; the bound is tight to within one step.
+    #[test]
+    fn return_bound_holds_for_the_best_episode() {
+        let c = RewardConfig::default();
+        let gamma = 0.99;
+        let bound = return_upper_bound(&c, gamma);
+        assert!((bound - (0.9 / 0.01 + 200.0)).abs() < 1e-9, "{bound}");
+        for succeed_at in [0usize, 1, 10, 100, 299] {
+            let mut ret = 0.0;
+            for t in 0..=succeed_at {
+                let outcome = if t == succeed_at {
+                    Outcome::Success
+                } else {
+                    Outcome::Running
+                };
+                let progress = t as f64 / 300.0;
+                let r = reward(&c, &[0.0; 6], &[0.0; 6], outcome, progress).total();
+                ret += gamma.powi(t as i32) * r;
+            }
+            assert!(ret <= bound, "success at {succeed_at}: {ret} > {bound}");
+        }
+        let first_step = reward(&c, &[0.0; 6], &[0.0; 6], Outcome::Success, 0.0).total();
+        assert!(bound - first_step < 0.9 / 0.01 + 1e-9);
+    }
 
     #[test]
     fn l12_norm_matches_its_formula() {

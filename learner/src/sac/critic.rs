@@ -3,6 +3,11 @@
 //! The two critics are independent MLPs Q_k(s, a) with ReLU, evaluated together: every layer
 //! holds both critics' weights as `[2, fan_in, fan_out]`, so one batched matmul (`baddbmm`)
 //! computes both, halving the number of libtorch calls without changing the arithmetic.
+//!
+//! With `layer_norm`, each hidden layer's pre-activation is layer-normalised (learned gain and
+//! offset per critic) before the ReLU, as RLPD (Ball et al. 2023) does: the output is then at
+//! most the output layer's weight norm times sqrt(width) whatever the input, so an action or state
+//! far from the data cannot be valued arbitrarily high, and the actor cannot chase such values.
 
 use super::policy::linear_vars;
 use super::rng::Stream;
@@ -15,10 +20,16 @@ pub struct TwinCritic {
     pub vs: VarStore,
     /// (weight `[2, in, out]`, bias `[2, 1, out]`) per layer, output layer last.
     layers: Vec<(Tensor, Tensor)>,
+    /// (gain, offset) `[2, 1, width]` of each hidden layer's normalisation; empty without it.
+    norms: Vec<(Tensor, Tensor)>,
 }
 
+const LAYER_NORM_EPS: f64 = 1e-5;
+
 impl TwinCritic {
-    /// Online critics (trainable) or target critics (`trainable = false`, never given grads).
+    /// Online critics (trainable) or target critics (`trainable = false`, never given grads),
+    /// with hidden-layer normalisation when `layer_norm` (its gains start at 1 and offsets at 0,
+    /// so `rng` is drawn from exactly as without it).
     pub fn new(
         device: Device,
         obs_dim: i64,
@@ -26,6 +37,7 @@ impl TwinCritic {
         hidden: &[i64],
         rng: &mut Stream,
         trainable: bool,
+        layer_norm: bool,
     ) -> Self {
         let vs = VarStore::new(device);
         let mut layers = Vec::with_capacity(hidden.len() + 1);
@@ -42,7 +54,27 @@ impl TwinCritic {
             ));
             fan_in = h;
         }
-        Self { vs, layers }
+        let norms = if layer_norm {
+            hidden
+                .iter()
+                .enumerate()
+                .map(|(i, &h)| {
+                    let path = vs.root() / format!("ln{i}");
+                    let shape = [N_CRITICS, 1, h];
+                    if trainable {
+                        (path.ones("gain", &shape), path.zeros("offset", &shape))
+                    } else {
+                        (
+                            path.ones_no_train("gain", &shape),
+                            path.zeros_no_train("offset", &shape),
+                        )
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { vs, layers, norms }
     }
 
     /// Both critics' values `[2, batch, 1]` for observations `[batch, |S|]` and actions
@@ -67,7 +99,22 @@ impl TwinCritic {
                 b.baddbmm(&h, w, 1.0, 1.0)
             };
             if i < last {
-                // In place: baddbmm's backward does not need its output.
+                if let Some((gain, offset)) = self.norms.get(i) {
+                    let width = h.size()[2];
+                    let normed = h.layer_norm(
+                        [width],
+                        None::<&Tensor>,
+                        None::<&Tensor>,
+                        LAYER_NORM_EPS,
+                        false,
+                    );
+                    h = if detach_params {
+                        normed * gain.detach() + offset.detach()
+                    } else {
+                        normed * gain + offset
+                    };
+                }
+                // In place: neither baddbmm's nor the affine step's backward needs its output.
                 let _ = h.relu_();
             }
         }
@@ -79,10 +126,12 @@ impl TwinCritic {
         q.amin(0, false)
     }
 
-    /// The parameters in layer order (weight, bias, weight, ...).
+    /// The parameters in layer order (weight, bias, weight, ...), then the normalisations'
+    /// (gain, offset, gain, ...).
     pub fn params(&self) -> Vec<Tensor> {
         self.layers
             .iter()
+            .chain(&self.norms)
             .flat_map(|(w, b)| [w.shallow_clone(), b.shallow_clone()])
             .collect()
     }
@@ -131,7 +180,7 @@ mod tests {
     #[test]
     fn twin_forward_equals_two_separate_mlps() {
         let mut rng = Stream::new(1, 0);
-        let c = TwinCritic::new(Device::Cpu, 3, 2, &[8, 8], &mut rng, true);
+        let c = TwinCritic::new(Device::Cpu, 3, 2, &[8, 8], &mut rng, true, false);
         let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
         let act = Tensor::randn([5, 2], (Kind::Float, Device::Cpu));
         let q = c.forward(&obs, &act);
@@ -153,10 +202,53 @@ mod tests {
         assert_eq!(m.size(), [5, 1]);
     }
 
+    /// With layer normalisation the value of inputs a thousand times larger than the data's stays
+    /// within the bound the output layer allows; without it, it scales with the input.
+    #[test]
+    fn layer_norm_bounds_the_value_of_far_inputs() {
+        let obs = Tensor::randn([64, 3], (Kind::Float, Device::Cpu));
+        let act = Tensor::randn([64, 2], (Kind::Float, Device::Cpu));
+        let max_q = |c: &TwinCritic, k: f64| {
+            c.forward(&(&obs * k), &(&act * k))
+                .abs()
+                .max()
+                .double_value(&[])
+        };
+        let plain = TwinCritic::new(
+            Device::Cpu,
+            3,
+            2,
+            &[16, 16],
+            &mut Stream::new(1, 0),
+            true,
+            false,
+        );
+        let normed = TwinCritic::new(
+            Device::Cpu,
+            3,
+            2,
+            &[16, 16],
+            &mut Stream::new(1, 0),
+            true,
+            true,
+        );
+        assert_eq!(normed.params().len(), plain.params().len() + 4);
+        assert!(max_q(&plain, 1000.0) > 100.0 * max_q(&plain, 1.0));
+        let (out_w, out_b) = &normed.layers[2];
+        // |Q| <= |w| sqrt(width) + |b| for unit-variance, zero-mean features, gain 1, offset 0.
+        let bound = out_w.square().sum(Kind::Float).sqrt().double_value(&[]) * 16f64.sqrt()
+            + out_b.abs().max().double_value(&[]);
+        assert!(
+            max_q(&normed, 1000.0) <= bound,
+            "{} > {bound}",
+            max_q(&normed, 1000.0)
+        );
+    }
+
     #[test]
     fn detached_forward_gives_no_parameter_gradients() {
         let mut rng = Stream::new(1, 0);
-        let c = TwinCritic::new(Device::Cpu, 3, 1, &[8], &mut rng, true);
+        let c = TwinCritic::new(Device::Cpu, 3, 1, &[8], &mut rng, true, true);
         let obs = Tensor::randn([4, 3], (Kind::Float, Device::Cpu));
         let act = Tensor::randn([4, 1], (Kind::Float, Device::Cpu)).set_requires_grad(true);
         c.forward_with(&obs, &act, true).sum(Kind::Float).backward();

@@ -138,8 +138,9 @@ impl Sac {
         if cfg.has_prior() {
             actor.set_prior(&cfg.initial_action, &cfg.initial_std);
         }
-        let critic = TwinCritic::new(device, o, a, &hidden, &mut init, true);
-        let critic_target = TwinCritic::new(device, o, a, &hidden, &mut init, false);
+        let ln = cfg.critic_layer_norm;
+        let critic = TwinCritic::new(device, o, a, &hidden, &mut init, true, ln);
+        let critic_target = TwinCritic::new(device, o, a, &hidden, &mut init, false, ln);
         critic_target.copy_from(&critic);
         let log_alpha_vs = VarStore::new(device);
         let log_alpha = if cfg.auto_entropy {
@@ -268,14 +269,18 @@ impl Sac {
             let (a_next, logp_next) = self.actor.sample(&batch.next_obs, &noise.get(1));
             let a_next = self.gated(&a_next, &batch.next_obs);
             let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
-            td_target(
+            let y = td_target(
                 &batch.rewards,
                 &batch.terminated,
                 &q_next,
                 &logp_next,
                 self.cfg.gamma,
                 alpha,
-            )
+            );
+            match self.target_ceiling(alpha) {
+                Some(ceiling) => y.clamp_max(ceiling),
+                None => y,
+            }
         });
         let q = self
             .critic
@@ -326,7 +331,7 @@ impl Sac {
 
     /// `act` `[batch, |A|]` as the critics see it: the gated dimensions times the gate's
     /// observation component (unchanged without a gate).
-    pub(crate) fn gated(&self, act: &Tensor, obs: &Tensor) -> Tensor {
+    pub fn gated(&self, act: &Tensor, obs: &Tensor) -> Tensor {
         let Some(g) = &self.gate else {
             return act.shallow_clone();
         };
@@ -342,6 +347,22 @@ impl Sac {
             1,
         );
         act * mask
+    }
+
+    /// The largest soft TD target the rewards allow at entropy coefficient `alpha`:
+    /// `target_max` plus the discounted entropy bonus, `alpha H` per step, with H the most
+    /// entropy the policy has: the target entropy when alpha is tuned (it holds the policy
+    /// there), else the uniform policy's `|A| ln 2`, and never less than 0 (`None` without
+    /// `target_max`).
+    pub fn target_ceiling(&self, alpha: f64) -> Option<f64> {
+        let entropy = if self.cfg.auto_entropy {
+            self.target_entropy
+        } else {
+            self.act_dim as f64 * std::f64::consts::LN_2
+        };
+        self.cfg
+            .target_max
+            .map(|m| m + alpha * entropy.max(0.0) / (1.0 - self.cfg.gamma))
     }
 
     /// The prior regulariser's weight at the next actor update (`prior_weight`, faded linearly
@@ -405,6 +426,52 @@ mod tests {
         for (g, e) in y.iter().zip(expect) {
             assert!((g - e).abs() < 1e-5, "{y:?} vs {expect:?}");
         }
+    }
+
+    /// Rewards of 50 every step at gamma 0.9 are worth 500; with `target_max` 20 the critics'
+    /// targets, and so the critics, stop at the ceiling (20 plus the entropy allowance).
+    #[test]
+    fn targets_stop_at_the_ceiling() {
+        let train = |target_max: Option<f64>| {
+            let cfg = SacConfig {
+                gamma: 0.9,
+                learning_rate: 3e-3,
+                auto_entropy: false,
+                initial_alpha: 0.01,
+                target_max,
+                ..small_cfg()
+            };
+            let mut sac = Sac::new(&cfg, 3, 1, 0);
+            let mut buf = ReplayBuffer::new(64, 3, 1);
+            for i in 0..64 {
+                let x = i as f32 / 64.0;
+                buf.push(&[x, -x, 0.5], &[x - 0.5], 50.0, &[x, x, 0.1], false);
+            }
+            let mut rng = Stream::new(0, 9);
+            for _ in 0..3000 {
+                let batch = buf.sample(16, &mut rng, Device::Cpu);
+                sac.update(&batch);
+            }
+            let batch = buf.sample(64, &mut rng, Device::Cpu);
+            let q = TwinCritic::min_q(&sac.critic.forward(&batch.obs, &batch.actions));
+            (
+                q.mean(Kind::Float).double_value(&[]),
+                sac.target_ceiling(0.01),
+            )
+        };
+        let (free, none) = train(None);
+        assert!(none.is_none());
+        assert!(
+            free > 200.0,
+            "unbounded critics should head for 500: {free}"
+        );
+        let (bounded, ceiling) = train(Some(20.0));
+        let ceiling = ceiling.unwrap();
+        assert!((ceiling - (20.0 + 0.01 * std::f64::consts::LN_2 / 0.1)).abs() < 1e-9);
+        assert!(
+            (bounded - ceiling).abs() < 3.0,
+            "{bounded} vs ceiling {ceiling}"
+        );
     }
 
     #[test]

@@ -104,13 +104,15 @@ impl<E: Environment> Trainer<E> {
             .action_spec()
             .unscale(&self.action, &mut self.env_action);
         let t = self.env.step(&self.env_action, &mut self.next_obs)?;
-        // Truncation is not stored: the target bootstraps through a time limit.
+        // A truncation is stored as non-terminal (the target bootstraps through the time limit)
+        // unless the observation carries the time left.
+        let terminal = t.terminated || (t.truncated && self.env.time_limit_is_terminal());
         self.buffer.push(
             &self.obs,
             &self.action,
             t.reward as f32,
             &self.next_obs,
-            t.terminated,
+            terminal,
         );
         self.counters.steps += 1;
         self.counters.episode_steps += 1;
@@ -312,6 +314,49 @@ mod tests {
         let (_, _, _, next_199, _) = tr.buffer.get(199);
         let (obs_200, ..) = tr.buffer.get(200);
         assert_ne!(next_199, obs_200);
+    }
+
+    /// Pendulum reporting its time limit as terminal, as an environment whose observation
+    /// carries the time left does.
+    struct TimedPendulum(Pendulum);
+
+    impl Environment for TimedPendulum {
+        fn name(&self) -> &str {
+            "timed-pendulum"
+        }
+        fn observation_spec(&self) -> &crate::env::BoxSpec {
+            self.0.observation_spec()
+        }
+        fn action_spec(&self) -> &crate::env::BoxSpec {
+            self.0.action_spec()
+        }
+        fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
+            self.0.reset(seed, obs)
+        }
+        fn step(
+            &mut self,
+            action: &[f32],
+            obs: &mut [f32],
+        ) -> Result<crate::env::Transition, EnvError> {
+            self.0.step(action, obs)
+        }
+        fn time_limit_is_terminal(&self) -> bool {
+            true
+        }
+    }
+
+    /// An environment whose observation carries the time left: its time limit is stored as
+    /// terminal (no bootstrap), and only there.
+    #[test]
+    fn time_limit_is_terminal_when_the_environment_says_so() {
+        let mut tr = Trainer::new(TimedPendulum(Pendulum::new(0)), &tiny(), 0);
+        for _ in 0..400 {
+            tr.step().unwrap();
+        }
+        for i in 0..400 {
+            let terminal = tr.buffer.get(i).4;
+            assert_eq!(terminal, i == 199 || i == 399, "transition {i}");
+        }
     }
 
     #[test]

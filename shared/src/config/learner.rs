@@ -255,6 +255,16 @@ pub struct SacConfig {
     pub prior_dims: Vec<f64>,
     /// The regulariser fades linearly to 0 over this many actor updates (0: it never fades).
     pub prior_decay: u64,
+    /// An upper bound of the discounted return (rewards only, no entropy): the soft TD target is
+    /// clamped to it plus the discounted entropy bonus, `alpha max(0, H) / (1 - gamma)` with H
+    /// the target entropy when alpha is tuned, else the uniform policy's |A| ln 2. A critic can
+    /// then not bootstrap itself above any value the rewards allow. `None`: unbounded
+    /// (Stable-Baselines3). The insertion task fills it from `[reward]` (docs/sac.md).
+    pub target_max: Option<f64>,
+    /// Layer-normalise the critics' hidden layers (RLPD, Ball et al. 2023), which bounds the
+    /// value of inputs far from the data (docs/sac.md, "Bounded targets"). false:
+    /// Stable-Baselines3's critics.
+    pub critic_layer_norm: bool,
 }
 
 /// DMP and ADMP (paper eqs. 1-5; DESIGN.md).
@@ -358,7 +368,12 @@ impl Default for LearnerConfig {
             total_steps: 20_000,
             demonstrations: 6,
             checkpoint_every: 5_000,
-            sac: SacConfig::default(),
+            // Stable-Baselines3's SAC but for layer-normalised critics: without them the critics
+            // of the ADMP runs diverged (docs/sac.md, "Bounded targets").
+            sac: SacConfig {
+                critic_layer_norm: true,
+                ..SacConfig::default()
+            },
             dmp: DmpConfig::default(),
             hgcil: HgcilConfig::default(),
             reward: RewardConfig::default(),
@@ -390,6 +405,8 @@ impl Default for SacConfig {
             prior_weight: 0.0,
             prior_dims: Vec::new(),
             prior_decay: 0,
+            target_max: None,
+            critic_layer_norm: false,
         }
     }
 }
@@ -553,6 +570,9 @@ impl Validate for SacConfig {
         v.range("initial_alpha", self.initial_alpha, 1e-8, 100.0);
         if let Some(t) = self.target_entropy {
             v.range("target_entropy", t, -1000.0, 1000.0);
+        }
+        if let Some(t) = self.target_max {
+            v.range("target_max", t, -1e9, 1e9);
         }
     }
 }
