@@ -12,14 +12,11 @@
 
 use anyhow::Context;
 use learner::insertion::build::build_insertion_env;
-use learner::insertion::env::DMP_GATE_INDEX;
+use learner::insertion::env::{DMP_GATE_INDEX, DMP_PARAMS_OBS, FROZEN_FLAG_INDEX, PROGRESS_INDEX};
 use learner::sac::{Trainer, TwinCritic};
 use shared::config::{ControllerConfig, LearnerConfig};
 use std::path::{Path, PathBuf};
 use tch::{Device, Kind, Tensor};
-
-const FROZEN_INDEX: usize = DMP_GATE_INDEX - 2;
-const PROGRESS_INDEX: usize = DMP_GATE_INDEX - 1;
 
 #[derive(Default)]
 struct Group {
@@ -145,7 +142,7 @@ fn main() -> anyhow::Result<()> {
             if s[DMP_GATE_INDEX] > 0.5 {
                 add(1);
             }
-            add(if s[FROZEN_INDEX] > 0.5 { 2 } else { 3 });
+            add(if s[FROZEN_FLAG_INDEX] > 0.5 { 2 } else { 3 });
             if term[k] > 0.5 {
                 add(if rew[k] > 50.0 { 4 } else { 5 });
             }
@@ -160,8 +157,11 @@ fn main() -> anyhow::Result<()> {
         }
     }
     // The DMP parameters in force over the last frozen stretch (the ones Algorithm 1 kept).
-    if let Some(i) = (0..n).rev().find(|&i| buf.get(i).0[FROZEN_INDEX] > 0.5) {
-        let params = &buf.get(i).0[DMP_GATE_INDEX - 14..DMP_GATE_INDEX - 2];
+    if let Some(i) = (0..n)
+        .rev()
+        .find(|&i| buf.get(i).0[FROZEN_FLAG_INDEX] > 0.5)
+    {
+        let params = &buf.get(i).0[DMP_PARAMS_OBS];
         let text: Vec<String> = params.iter().map(|p| format!("{p:.4}")).collect();
         println!("last frozen DMP parameters (PROBE_DMP): {}", text.join(","));
     }

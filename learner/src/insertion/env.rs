@@ -49,6 +49,16 @@ use shared::messages::{
 /// Observation length (see the module docs).
 pub const OBSERVATION_DIM: usize = 6 + 6 + 6 + 6 * WRENCH_HISTORY_LEN + DMP_PARAMS + 3;
 
+/// Observation components of the DMP parameters in force.
+pub const DMP_PARAMS_OBS: std::ops::Range<usize> =
+    OBSERVATION_DIM - 3 - DMP_PARAMS..OBSERVATION_DIM - 3;
+
+/// Observation component of Algorithm 1's flag (DMP parameters frozen).
+pub const FROZEN_FLAG_INDEX: usize = OBSERVATION_DIM - 3;
+
+/// Observation component of the episode's progress, step / episode_steps.
+pub const PROGRESS_INDEX: usize = OBSERVATION_DIM - 2;
+
 /// Observation component saying whether the next action's DMP dimensions are read.
 pub const DMP_GATE_INDEX: usize = OBSERVATION_DIM - 1;
 
@@ -485,7 +495,7 @@ impl Environment for LocalInsertionEnv {
         self.core.action_gate()
     }
 
-    /// Component 67 is the episode's progress.
+    /// The observation carries the episode's progress (`PROGRESS_INDEX`).
     fn time_limit_is_terminal(&self) -> bool {
         true
     }

@@ -407,7 +407,7 @@ impl Environment for IpcInsertionEnv {
         self.core.action_gate()
     }
 
-    /// Component 67 is the episode's progress.
+    /// The observation carries the episode's progress (`super::env::PROGRESS_INDEX`).
     fn time_limit_is_terminal(&self) -> bool {
         true
     }

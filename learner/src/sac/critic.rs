@@ -214,24 +214,11 @@ mod tests {
                 .max()
                 .double_value(&[])
         };
-        let plain = TwinCritic::new(
-            Device::Cpu,
-            3,
-            2,
-            &[16, 16],
-            &mut Stream::new(1, 0),
-            true,
-            false,
-        );
-        let normed = TwinCritic::new(
-            Device::Cpu,
-            3,
-            2,
-            &[16, 16],
-            &mut Stream::new(1, 0),
-            true,
-            true,
-        );
+        let build = |layer_norm| {
+            let mut rng = Stream::new(1, 0);
+            TwinCritic::new(Device::Cpu, 3, 2, &[16, 16], &mut rng, true, layer_norm)
+        };
+        let (plain, normed) = (build(false), build(true));
         assert_eq!(normed.params().len(), plain.params().len() + 4);
         assert!(max_q(&plain, 1000.0) > 100.0 * max_q(&plain, 1.0));
         let (out_w, out_b) = &normed.layers[2];
