@@ -107,6 +107,9 @@ pub struct Sac {
     pub actor: Actor,
     pub critic: TwinCritic,
     pub critic_target: TwinCritic,
+    /// The target critics' parameters as one flat buffer, in the online critics' layout, so
+    /// the Polyak step is one call.
+    critic_target_flat: Tensor,
     pub log_alpha_vs: VarStore,
     log_alpha: Tensor,
     pub actor_opt: Adam,
@@ -142,6 +145,7 @@ impl Sac {
         let critic = TwinCritic::new(device, o, a, &hidden, &mut init, true, ln);
         let critic_target = TwinCritic::new(device, o, a, &hidden, &mut init, false, ln);
         critic_target.copy_from(&critic);
+        let (critic_target_flat, _) = adam::flatten_params(&critic_target.params());
         let log_alpha_vs = VarStore::new(device);
         let log_alpha = if cfg.auto_entropy {
             log_alpha_vs.root().zeros("log_alpha", &[1])
@@ -186,6 +190,7 @@ impl Sac {
             actor,
             critic,
             critic_target,
+            critic_target_flat,
             log_alpha_vs,
             log_alpha,
             noise_rng: Stream::new(seed, streams::NOISE),
@@ -313,8 +318,8 @@ impl Sac {
         }
 
         polyak_update(
-            &self.critic_target.params(),
-            &self.critic.params(),
+            &[self.critic_target_flat.shallow_clone()],
+            &[self.critic_opt.flat_params()],
             self.cfg.tau,
         );
         self.updates += 1;
