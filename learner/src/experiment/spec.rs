@@ -612,7 +612,11 @@ overrides = { demonstrations = 1, modular = { end_to_end = true } }
         assert_eq!(variant.seed, 3);
         assert_eq!(variant.demonstrations, 1);
         assert!(variant.modular.end_to_end);
-        assert_eq!(variant.modular.kappa, 10, "tables merge key by key");
+        assert_eq!(
+            variant.modular.kappa,
+            LearnerConfig::default().modular.kappa,
+            "tables merge key by key"
+        );
         assert_eq!(variant.sac.hidden, [16, 16]);
         assert_eq!(plan.groups().len(), 3);
     }

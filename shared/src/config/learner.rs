@@ -352,7 +352,9 @@ pub struct RewardConfig {
 pub struct ModularConfig {
     /// Learn DMP and controller parameters together all the time (ablation 5.4.3).
     pub end_to_end: bool,
-    /// Consecutive failures after which frozen DMP parameters are released (kappa).
+    /// Consecutive failures after which frozen DMP parameters are released (kappa). Small,
+    /// because a vector that succeeded once may insert only a third of the starts, and with
+    /// kappa 10 such a vector stayed frozen for hundreds of episodes (docs/learning.md).
     pub kappa: u32,
 }
 
@@ -482,7 +484,7 @@ impl Default for ModularConfig {
     fn default() -> Self {
         Self {
             end_to_end: false,
-            kappa: 10,
+            kappa: 3,
         }
     }
 }
