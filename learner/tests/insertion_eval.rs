@@ -93,6 +93,8 @@ fn tiny_run_trains_resumes_and_evaluates_four_groups() {
         "2",
         "--threads",
         "1",
+        "--checkpoint",
+        "last",
     ]);
     let md = std::fs::read_to_string(Path::new(run_s).join("eval.md")).unwrap();
     assert!(stdout.contains(&md), "the table is printed as written");
@@ -134,6 +136,137 @@ fn tiny_run_trains_resumes_and_evaluates_four_groups() {
         4
     );
     assert!(!dir.path().join(".table.md.tmp").exists());
+}
+
+/// Once 20 episodes are logged the run keeps its best policy by training success under `best/`;
+/// `learner eval` evaluates it by default and the end of training with `--checkpoint last`.
+#[test]
+fn the_best_checkpoint_is_kept_and_evaluated_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("learner.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = dir.path().join("run");
+    let run_s = run.to_str().unwrap();
+    // `none` on l-a2 collides within a few steps: 400 steps are more than 20 episodes.
+    learner(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run_s,
+        "--quiet",
+        "--threads",
+        "1",
+        "--steps",
+        "400",
+    ]);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let best_step = summary["best_step"].as_u64().expect("a best checkpoint");
+    assert!(best_step <= 400, "{summary}");
+    let best_dirs: Vec<_> = std::fs::read_dir(run.join("best"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(best_dirs, vec![format!("step-{best_step:012}")]);
+    // The best checkpoint was written right after the episode that set the rate: its step is
+    // an episode's end step, and no earlier full window had a higher rate.
+    let csv = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let rows: Vec<(u64, u64, f64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (
+                c[0].parse().unwrap(),
+                c[1].parse().unwrap(),
+                c[7].parse().unwrap(),
+            )
+        })
+        .collect();
+    assert!(rows.len() >= 20, "{} episodes", rows.len());
+    let best_rate = summary["best_success_rate_20"].as_f64().unwrap();
+    let at_best = rows
+        .iter()
+        .find(|r| r.1 == best_step)
+        .expect("an episode end");
+    assert!(
+        at_best.0 >= 20 && at_best.2 == best_rate,
+        "{at_best:?} {summary}"
+    );
+    assert!(rows.iter().filter(|r| r.0 >= 20).all(|r| r.2 <= best_rate));
+
+    let md = learner(&[
+        "eval",
+        "--run",
+        run_s,
+        "--episodes-per-group",
+        "1",
+        "--threads",
+        "1",
+    ]);
+    assert!(
+        md.contains(&format!(
+            "({best_step} training steps, the best training success rate)"
+        )),
+        "{md}"
+    );
+    let md = learner(&[
+        "eval",
+        "--run",
+        run_s,
+        "--episodes-per-group",
+        "1",
+        "--threads",
+        "1",
+        "--checkpoint",
+        "last",
+    ]);
+    assert!(md.contains("(400 training steps)"), "{md}");
+}
+
+/// Before 20 episodes there is no best policy: the default evaluates the last checkpoint, and
+/// asking for the best is refused with the way out.
+#[test]
+fn without_a_best_checkpoint_eval_takes_the_last() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("learner.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = dir.path().join("run");
+    let run_s = run.to_str().unwrap();
+    learner(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run_s,
+        "--quiet",
+        "--threads",
+        "1",
+        "--steps",
+        "20",
+    ]);
+    assert!(!run.join("best").exists());
+    let md = learner(&[
+        "eval",
+        "--run",
+        run_s,
+        "--episodes-per-group",
+        "1",
+        "--threads",
+        "1",
+    ]);
+    assert!(md.contains("(20 training steps)"), "{md}");
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["eval", "--run", run_s, "--checkpoint", "best"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no best checkpoint") && err.contains("--checkpoint last"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -1,6 +1,6 @@
-//! `learner eval`: the paper's Table 1 protocol on a training run's newest checkpoint.
+//! `learner eval`: the paper's Table 1 protocol on a training run's best (or newest) checkpoint.
 
-use crate::insertion::eval::evaluate_run;
+use crate::insertion::eval::{CheckpointChoice, evaluate_run};
 use crate::insertion::run::write_atomic;
 use crate::sac::train::{default_threads, tune_allocator};
 use clap::Args;
@@ -17,6 +17,11 @@ pub struct EvalArgs {
     /// Seed of the trials' start poses (trial k of group g uses seed + g * trials + k).
     #[arg(long, default_value_t = 1_000_000)]
     pub seed: u64,
+    /// Which checkpoint: `best` (the best training success rate, `<run>/best/`), `last` (the end
+    /// of training, `<run>/checkpoints/`) or a checkpoint directory; default the best if the run
+    /// has one, else the last.
+    #[arg(long, value_name = "best|last|DIR")]
+    pub checkpoint: Option<String>,
     /// Markdown output; default `<run>/eval.md`.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -32,7 +37,11 @@ pub struct EvalArgs {
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     tune_allocator();
     tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
-    let report = evaluate_run(&args.run, args.episodes_per_group, args.seed)?;
+    let choice = args
+        .checkpoint
+        .as_deref()
+        .map_or(CheckpointChoice::BestOrLast, CheckpointChoice::parse);
+    let report = evaluate_run(&args.run, &choice, args.episodes_per_group, args.seed)?;
     let md = report.markdown();
     let out = args.out.unwrap_or_else(|| args.run.join("eval.md"));
     write_atomic(&out, md.as_bytes())?;

@@ -6,7 +6,7 @@ use crate::insertion::build::{
     build_insertion_env, method_name, resolve_sac_config, resume_latest,
 };
 use crate::insertion::metrics;
-use crate::insertion::run::{RunDir, write_atomic};
+use crate::insertion::run::{BestCheckpoint, RunDir, write_atomic};
 use crate::sac::Trainer;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use anyhow::{Context, bail};
@@ -137,6 +137,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     let mut run = RunDir::open(&out, Some(trainer.counters.episodes))?;
+    let mut best = BestCheckpoint::open(&out, &run.rows, trainer.counters.steps)?;
     write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
     write_atomic(
         &out.join("controller.toml"),
@@ -214,6 +215,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 eprintln!("step {} {msg}", trainer.counters.steps);
             }
             bar.set_message(msg);
+            if best.improves(row) {
+                let rate = row.success_rate_20;
+                best.save(&trainer, rate)?;
+            }
         }
         if trainer.counters.steps.is_multiple_of(25) {
             bar.set_position(trainer.counters.steps);
@@ -252,6 +257,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "train_seconds": train_s,
         "steps_per_second": trained as f64 / train_s.max(1e-9),
         "checkpoint": dir.display().to_string(),
+        "best_checkpoint": best.dir()?.map(|d| d.display().to_string()),
+        "best_step": best.best().map(|(step, _)| step),
+        "best_success_rate_20": best.best().map(|(_, rate)| rate),
     });
     write_atomic(
         &out.join("summary.json"),
@@ -265,6 +273,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         collision,
         converged.map_or("not reached".to_owned(), |s| s.to_string())
     );
+    if let Some((step, rate)) = best.best() {
+        println!(
+            "best policy: {:.0}% success over 20 episodes at step {step} ({})",
+            100.0 * rate,
+            BestCheckpoint::root_of(&out).display()
+        );
+    }
     println!(
         "{trained} steps in {train_s:.1} s ({:.0} steps/s = {:.0}x real time); run {}; curve {}",
         trained as f64 / train_s.max(1e-9),

@@ -239,10 +239,16 @@ pub fn collision_table(plan: &Plan, c: &Collected) -> String {
 /// the successful trials, mean over the evaluated seeds.
 pub fn table1(spec: &Spec, plan: &Plan, c: &Collected) -> String {
     let mut s = format!(
-        "Table 1 protocol (`learner eval`): the final policy, deterministic; trials per \
+        "Table 1 protocol (`learner eval --checkpoint {}`): {}, deterministic; trials per \
          start-pose group: {} (trial seeds from {}); success rate as mean (min-max) over the seeds; \
          average steps of the successful trials, mean over the seeds with a success.\n\n",
-        spec.eval.episodes_per_group, spec.eval.seed
+        spec.eval.checkpoint.name(),
+        match spec.eval.checkpoint {
+            super::spec::EvalCheckpoint::Last => "the final policy",
+            super::spec::EvalCheckpoint::Best => "each run's best policy by training success",
+        },
+        spec.eval.episodes_per_group,
+        spec.eval.seed
     );
     s.push_str(
         "| task | method | variant | group | distance (mm) | pitch (deg) | seeds | success rate | avg steps |\n",
@@ -378,7 +384,7 @@ pub fn write_report(
         if !unevaluated.is_empty() {
             let _ = writeln!(
                 md,
-                "Finished but not evaluated (no `eval.json` of the final checkpoint with this \
+                "Finished but not evaluated (no `eval.json` of the `[eval] checkpoint` with this \
                  protocol), left out of Table 1: {}.\n",
                 unevaluated
                     .iter()

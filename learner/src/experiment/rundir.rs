@@ -2,7 +2,7 @@
 //! `learner eval --json`), whichever machine wrote it: whether the run is finished, its episode
 //! log and its evaluation.
 
-use super::spec::{EvalSpec, PlannedRun};
+use super::spec::{EvalCheckpoint, EvalSpec, PlannedRun};
 use crate::insertion::metrics::EpisodeRecord;
 use crate::insertion::run::EpisodeRow;
 use anyhow::Context;
@@ -107,6 +107,9 @@ pub struct EvalGroupBounds {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct EvalData {
     pub checkpoint_steps: u64,
+    /// Absent in evaluations written before `learner eval` could choose the best checkpoint.
+    #[serde(default)]
+    pub checkpoint_is_best: bool,
     pub trials_per_group: u32,
     pub eval_seed: u64,
     pub groups: Vec<EvalGroup>,
@@ -119,17 +122,32 @@ impl EvalData {
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
     }
 
-    /// Whether this evaluation is of the run's final checkpoint with the spec's protocol.
-    pub fn matches(&self, steps: u64, eval: &EvalSpec) -> bool {
-        self.checkpoint_steps == steps
+    /// Whether this evaluation is of the checkpoint the spec asks for (the final one, of
+    /// `steps` steps, or the run's current best, at `best_step`) with the spec's protocol.
+    pub fn matches(&self, steps: u64, best_step: Option<u64>, eval: &EvalSpec) -> bool {
+        let checkpoint = match eval.checkpoint {
+            EvalCheckpoint::Last => self.checkpoint_steps == steps && !self.checkpoint_is_best,
+            EvalCheckpoint::Best => {
+                self.checkpoint_is_best && Some(self.checkpoint_steps) == best_step
+            }
+        };
+        checkpoint
             && self.trials_per_group == eval.episodes_per_group
             && self.eval_seed == eval.seed
     }
 }
 
-/// Whether the run directory holds an evaluation of its `steps`-step checkpoint.
+/// The step of the run's best checkpoint, from its `summary.json` (written by `learner train`).
+pub fn best_step(dir: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(dir.join("summary.json")).ok()?;
+    let summary: serde_json::Value = serde_json::from_str(&text).ok()?;
+    summary.get("best_step")?.as_u64()
+}
+
+/// Whether the run directory holds an evaluation of the checkpoint the spec asks for (the
+/// final one has `steps` steps).
 pub fn has_eval(dir: &Path, steps: u64, eval: &EvalSpec) -> bool {
-    EvalData::load(&dir.join(EVAL_JSON)).is_ok_and(|e| e.matches(steps, eval))
+    EvalData::load(&dir.join(EVAL_JSON)).is_ok_and(|e| e.matches(steps, best_step(dir), eval))
 }
 
 /// A finished run as the report uses it.
@@ -164,7 +182,7 @@ pub fn load_run(
     let eval = match eval {
         Some(spec) => EvalData::load(&dir.join(EVAL_JSON))
             .ok()
-            .filter(|e| e.matches(steps, spec)),
+            .filter(|e| e.matches(steps, best_step(dir), spec)),
         None => None,
     };
     Ok(RunData {
@@ -173,4 +191,54 @@ pub fn load_run(
         records,
         eval,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn eval_at(checkpoint_steps: u64, checkpoint_is_best: bool) -> EvalData {
+        EvalData {
+            checkpoint_steps,
+            checkpoint_is_best,
+            trials_per_group: 20,
+            eval_seed: 1_000_000,
+            groups: vec![],
+        }
+    }
+
+    #[test]
+    fn an_evaluation_matches_only_the_checkpoint_the_spec_asks_for() {
+        let last = EvalSpec::default();
+        assert_eq!(last.checkpoint, EvalCheckpoint::Last);
+        let best = EvalSpec {
+            checkpoint: EvalCheckpoint::Best,
+            ..EvalSpec::default()
+        };
+        // The final checkpoint (30,000 steps) of a run whose best is at 12,000.
+        assert!(eval_at(30_000, false).matches(30_000, Some(12_000), &last));
+        assert!(!eval_at(30_000, false).matches(30_000, Some(12_000), &best));
+        assert!(eval_at(12_000, true).matches(30_000, Some(12_000), &best));
+        assert!(!eval_at(12_000, true).matches(30_000, Some(12_000), &last));
+        // A best that a longer run has since replaced is stale.
+        assert!(!eval_at(12_000, true).matches(40_000, Some(35_000), &best));
+        // Another protocol never matches.
+        let fewer = EvalSpec {
+            episodes_per_group: 5,
+            ..last.clone()
+        };
+        assert!(!eval_at(30_000, false).matches(30_000, None, &fewer));
+    }
+
+    #[test]
+    fn the_best_step_comes_from_the_summary() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(best_step(dir.path()), None);
+        std::fs::write(
+            dir.path().join("summary.json"),
+            r#"{"steps": 30000, "best_step": 12345}"#,
+        )
+        .unwrap();
+        assert_eq!(best_step(dir.path()), Some(12345));
+    }
 }

@@ -56,6 +56,8 @@ pub fn eval_args(dir: &str, eval: &EvalSpec) -> Vec<String> {
         eval.episodes_per_group.to_string(),
         "--seed".to_owned(),
         eval.seed.to_string(),
+        "--checkpoint".to_owned(),
+        eval.checkpoint.name().to_owned(),
         "--threads".to_owned(),
         "1".to_owned(),
         "--json".to_owned(),

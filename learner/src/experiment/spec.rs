@@ -140,6 +140,26 @@ pub struct EvalSpec {
     /// Deterministic trials per start-pose group (paper: 20).
     pub episodes_per_group: u32,
     pub seed: u64,
+    /// Which checkpoint of each run: `last` (the end of training, as the paper evaluates) or
+    /// `best` (the best training success rate, `learner eval --checkpoint best`).
+    pub checkpoint: EvalCheckpoint,
+}
+
+/// `[eval] checkpoint`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvalCheckpoint {
+    Last,
+    Best,
+}
+
+impl EvalCheckpoint {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Last => "last",
+            Self::Best => "best",
+        }
+    }
 }
 
 impl Default for EvalSpec {
@@ -147,6 +167,7 @@ impl Default for EvalSpec {
         Self {
             episodes_per_group: 20,
             seed: 1_000_000,
+            checkpoint: EvalCheckpoint::Last,
         }
     }
 }
@@ -679,6 +700,21 @@ overrides = { demonstrations = 1, modular = { end_to_end = true } }
             .unwrap_err()
             .to_string();
         assert!(e.contains("runs[0].tasks[0]") && e.contains("l-z9"), "{e}");
+    }
+
+    #[test]
+    fn eval_checkpoint_is_last_unless_the_spec_says_best() {
+        assert_eq!(spec(SMALL).unwrap().eval.checkpoint, EvalCheckpoint::Last);
+        let best = format!("{SMALL}\n[eval]\ncheckpoint = \"best\"\n");
+        let s = spec(&best).unwrap();
+        assert_eq!(s.eval.checkpoint, EvalCheckpoint::Best);
+        let args = super::super::runner::eval_args("runs/x", &s.eval);
+        let i = args.iter().position(|a| a == "--checkpoint").unwrap();
+        assert_eq!(args[i + 1], "best");
+        let e = spec(&format!("{SMALL}\n[eval]\ncheckpoint = \"first\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("first") && e.contains("checkpoint"), "{e}");
     }
 
     #[test]

@@ -19,6 +19,7 @@
 use super::build::{build_insertion_env, method_name};
 use super::env::{EpisodeEnd, InsertionEnv};
 use super::modular::DMP_PARAMS;
+use super::run::BestCheckpoint;
 use crate::env::Environment;
 use crate::sac::{Sac, Trainer, checkpoint};
 use anyhow::Context;
@@ -177,6 +178,8 @@ pub struct EvalReport {
     pub method: String,
     pub seed: u64,
     pub checkpoint: PathBuf,
+    /// The checkpoint is the run's best policy by training success (`<run>/best/`).
+    pub checkpoint_is_best: bool,
     /// Training steps of the checkpoint.
     pub checkpoint_steps: u64,
     pub trials_per_group: u32,
@@ -208,10 +211,15 @@ impl EvalReport {
         };
         let _ = writeln!(
             s,
-            "Checkpoint `{}` ({} training steps); deterministic policy, {} trials per start-pose \
+            "Checkpoint `{}` ({} training steps{}); deterministic policy, {} trials per start-pose \
              group, seed {}; DMP parameters: {dmp}.\n",
             self.checkpoint.display(),
             self.checkpoint_steps,
+            if self.checkpoint_is_best {
+                ", the best training success rate"
+            } else {
+                ""
+            },
             self.trials_per_group,
             self.eval_seed
         );
@@ -253,18 +261,82 @@ impl EvalReport {
     }
 }
 
-/// Evaluates the newest checkpoint of the run directory `run`: reads its resolved
+/// Which of a run's checkpoints `learner eval` evaluates.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CheckpointChoice {
+    /// The best policy by training success (`<run>/best/`), else the newest checkpoint.
+    BestOrLast,
+    /// The best policy by training success; an error if the run has none.
+    Best,
+    /// The newest checkpoint under `<run>/checkpoints/` (the end of training).
+    Last,
+    /// A checkpoint directory given by path.
+    Dir(PathBuf),
+}
+
+impl CheckpointChoice {
+    /// `best`, `last`, or a checkpoint directory's path.
+    pub fn parse(s: &str) -> Self {
+        match s {
+            "best" => Self::Best,
+            "last" => Self::Last,
+            _ => Self::Dir(PathBuf::from(s)),
+        }
+    }
+}
+
+/// The checkpoint directory `choice` names in the run directory `run`, and whether it is the
+/// run's best policy.
+pub fn choose_checkpoint(run: &Path, choice: &CheckpointChoice) -> anyhow::Result<(PathBuf, bool)> {
+    let best_root = BestCheckpoint::root_of(run);
+    let last_root = run.join("checkpoints");
+    let best = || checkpoint::latest(&best_root);
+    let last = || -> anyhow::Result<PathBuf> {
+        checkpoint::latest(&last_root)?
+            .with_context(|| format!("no checkpoint under {}", last_root.display()))
+    };
+    Ok(match choice {
+        CheckpointChoice::BestOrLast => match best()? {
+            Some(dir) => (dir, true),
+            None => (last()?, false),
+        },
+        CheckpointChoice::Best => (
+            best()?.with_context(|| {
+                format!(
+                    "no best checkpoint under {} (written once 20 training episodes were logged; \
+                     `--checkpoint last` evaluates the end of training)",
+                    best_root.display()
+                )
+            })?,
+            true,
+        ),
+        CheckpointChoice::Last => (last()?, false),
+        CheckpointChoice::Dir(dir) => {
+            anyhow::ensure!(
+                dir.join("meta.json").is_file(),
+                "{} is not a checkpoint directory (it has no meta.json)",
+                dir.display()
+            );
+            (dir.clone(), dir.parent() == Some(best_root.as_path()))
+        }
+    })
+}
+
+/// Evaluates a checkpoint of the run directory `run` (`choice`): reads its resolved
 /// `config.toml` and `controller.toml`, rebuilds the environment and IL agent with
 /// [`build_insertion_env`] (the run's `env`: an `ipc` run is evaluated through its daemon, which
 /// must be running), loads the checkpoint (which restores Algorithm 1's state) and runs
 /// [`evaluate_groups`].
-pub fn evaluate_run(run: &Path, trials: u32, seed: u64) -> anyhow::Result<EvalReport> {
+pub fn evaluate_run(
+    run: &Path,
+    choice: &CheckpointChoice,
+    trials: u32,
+    seed: u64,
+) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
     let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
     let controller_cfg: ControllerConfig = shared::config::load(run.join("controller.toml"))?;
-    let root = run.join("checkpoints");
-    let dir = checkpoint::latest(&root)?
-        .with_context(|| format!("no checkpoint under {}", root.display()))?;
+    let (dir, is_best) = choose_checkpoint(run, choice)?;
     let env = build_insertion_env(&cfg, &controller_cfg)?;
     let uses_dmp = env.action_spec().dim() > shared::messages::CONTROLLER_ACTION_DIM;
     let sac = super::build::resolve_sac_config(&cfg, &env)?;
@@ -286,6 +358,7 @@ pub fn evaluate_run(run: &Path, trials: u32, seed: u64) -> anyhow::Result<EvalRe
         method: method_name(cfg.method).to_owned(),
         seed: cfg.seed,
         checkpoint: dir,
+        checkpoint_is_best: is_best,
         checkpoint_steps: trainer.counters.steps,
         trials_per_group: trials,
         eval_seed: seed,

@@ -6,12 +6,15 @@
 //!   controller.toml      the resolved controller config
 //!   episodes.csv         one row per finished training episode
 //!   checkpoints/step-N/  atomic SAC checkpoints (the newest two are kept)
+//!   best/step-N/         the policy of the best training success rate so far (one checkpoint)
 //!   learning_curve.png   return and success rate per episode
 //!   summary.json         written at the end: steps, episodes, steps to converge, P_col, wall time
 //! ```
 
 use super::env::{EpisodeEnd, EpisodeSummary};
 use super::metrics::{self, EpisodeRecord};
+use crate::env::Environment;
+use crate::sac::{Trainer, checkpoint};
 use anyhow::Context;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -70,6 +73,86 @@ pub fn outcome_name(end: EpisodeEnd) -> &'static str {
         EpisodeEnd::Success => "success",
         EpisodeEnd::Collision => "collision",
         EpisodeEnd::TimeLimit => "time_limit",
+    }
+}
+
+/// The best policy of a run by its training success: `<run>/best/step-N/`, one full checkpoint
+/// (the format of `checkpoints/`, so `learner eval` and `--resume` read it alike), written right
+/// after the episode whose success rate over the last 20 episodes first exceeded every earlier
+/// full window's. SAC's policy often gets worse after it has converged (docs/RESULTS.md, A3),
+/// and the last checkpoint is then not the policy a user wants to evaluate or deploy.
+/// Stable-Baselines3's `EvalCallback` keeps a `best_model` for the same reason, chosen by
+/// separate evaluation episodes; here the training episodes choose, which costs no extra
+/// simulation (they are stochastic-policy episodes, so the choice is a proxy for the
+/// deterministic policy that `learner eval` runs).
+#[derive(Debug)]
+pub struct BestCheckpoint {
+    root: PathBuf,
+    /// Step and success rate of the checkpoint under `root`, if there is one.
+    best: Option<(u64, f64)>,
+}
+
+impl BestCheckpoint {
+    /// The directory under a run directory.
+    pub fn root_of(run_root: &Path) -> PathBuf {
+        run_root.join("best")
+    }
+
+    /// Reopens the best checkpoint of a run that continues from `resumed_steps` (0 for a fresh
+    /// run) with the episode log `rows`. A best checkpoint written after `resumed_steps` belongs
+    /// to episodes the resume dropped, so it is deleted; the rate to beat is then that of the
+    /// best full window logged up to the kept checkpoint's step.
+    pub fn open(run_root: &Path, rows: &[EpisodeRow], resumed_steps: u64) -> anyhow::Result<Self> {
+        let root = Self::root_of(run_root);
+        let mut best = None;
+        for (step, dir) in checkpoint::list(&root)? {
+            if step > resumed_steps {
+                std::fs::remove_dir_all(&dir)
+                    .with_context(|| format!("removing {}", dir.display()))?;
+            } else {
+                let rate = rows
+                    .iter()
+                    .filter(|r| r.end_step <= step && Self::window_full(r))
+                    .map(|r| r.success_rate_20)
+                    .fold(0.0, f64::max);
+                best = Some((step, rate));
+            }
+        }
+        Ok(Self { root, best })
+    }
+
+    fn window_full(row: &EpisodeRow) -> bool {
+        row.episode >= metrics::CONVERGENCE_WINDOW as u64
+    }
+
+    /// True if the episode just logged (`row`) sets a new best: its window is full and its
+    /// success rate exceeds the best checkpoint's (any full window does when there is none yet).
+    pub fn improves(&self, row: &EpisodeRow) -> bool {
+        Self::window_full(row) && self.best.is_none_or(|(_, rate)| row.success_rate_20 > rate)
+    }
+
+    /// Saves `trainer` as the new best checkpoint (replacing the old one atomically: the new
+    /// directory is complete before the old one is deleted) for the success rate `rate`.
+    pub fn save<E: Environment>(
+        &mut self,
+        trainer: &Trainer<E>,
+        rate: f64,
+    ) -> anyhow::Result<PathBuf> {
+        let dir = checkpoint::save(&self.root, trainer, 1).with_context(|| {
+            format!("writing the best checkpoint under {}", self.root.display())
+        })?;
+        self.best = Some((trainer.counters.steps, rate));
+        Ok(dir)
+    }
+
+    /// Step and success rate of the best checkpoint, if there is one.
+    pub fn best(&self) -> Option<(u64, f64)> {
+        self.best
+    }
+
+    /// The best checkpoint's directory, if there is one.
+    pub fn dir(&self) -> anyhow::Result<Option<PathBuf>> {
+        Ok(checkpoint::latest(&self.root)?)
     }
 }
 
@@ -262,5 +345,88 @@ impl RunDir {
         }
         std::fs::rename(&tmp, &path).with_context(|| format!("renaming to {}", path.display()))?;
         Ok(path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::pendulum::Pendulum;
+    use shared::config::SacConfig;
+
+    fn row(episode: u64, end_step: u64, success_rate_20: f64) -> EpisodeRow {
+        EpisodeRow {
+            episode,
+            end_step,
+            steps: 10,
+            outcome: "success".to_owned(),
+            episode_return: 0.0,
+            peak_force: 0.0,
+            final_distance: 0.0,
+            success_rate_20,
+            collision_pct: 0.0,
+            dmp_frozen: false,
+            wall_s: 0.0,
+            alpha: None,
+            entropy: None,
+            critic_loss: None,
+            q_value: None,
+            prior_deviation: None,
+        }
+    }
+
+    fn trainer_at(steps: u64) -> Trainer<Pendulum> {
+        let cfg = SacConfig {
+            hidden: vec![8, 8],
+            batch_size: 4,
+            buffer_capacity: 100,
+            cuda: false,
+            ..SacConfig::default()
+        };
+        let mut tr = Trainer::new(Pendulum::new(0), &cfg, 0);
+        tr.counters.steps = steps;
+        tr
+    }
+
+    #[test]
+    fn only_full_windows_that_beat_the_best_are_saved() {
+        let run = tempfile::tempdir().unwrap();
+        let mut best = BestCheckpoint::open(run.path(), &[], 0).unwrap();
+        // 19 episodes: the window is not full, even at a rate of 1.
+        assert!(!best.improves(&row(19, 190, 1.0)));
+        // The first full window is the best so far, whatever its rate.
+        assert!(best.improves(&row(20, 200, 0.0)));
+        best.save(&trainer_at(200), 0.0).unwrap();
+        assert!(
+            !best.improves(&row(21, 210, 0.0)),
+            "ties keep the earlier policy"
+        );
+        assert!(best.improves(&row(22, 220, 0.05)));
+        best.save(&trainer_at(220), 0.05).unwrap();
+        assert_eq!(best.best(), Some((220, 0.05)));
+        // One checkpoint is kept, and it loads.
+        let dirs = checkpoint::list(&BestCheckpoint::root_of(run.path())).unwrap();
+        assert_eq!(dirs.len(), 1);
+        let mut fresh = trainer_at(0);
+        fresh.load_checkpoint(&dirs[0].1).unwrap();
+        assert_eq!(fresh.counters.steps, 220);
+    }
+
+    #[test]
+    fn a_resume_drops_a_best_written_after_its_checkpoint() {
+        let run = tempfile::tempdir().unwrap();
+        let rows = vec![row(20, 200, 0.3), row(21, 230, 0.6), row(22, 260, 0.4)];
+        let mut best = BestCheckpoint::open(run.path(), &[], 0).unwrap();
+        best.save(&trainer_at(230), 0.6).unwrap();
+        // Resumed at step 260: the best (step 230) is kept and its rate recovered from the log.
+        let reopened = BestCheckpoint::open(run.path(), &rows, 260).unwrap();
+        assert_eq!(reopened.best(), Some((230, 0.6)));
+        assert!(!reopened.improves(&row(23, 290, 0.6)));
+        assert!(reopened.improves(&row(23, 290, 0.65)));
+        // Resumed at step 220 (the rows after it dropped): the best came from the lost episodes.
+        let rolled_back = BestCheckpoint::open(run.path(), &rows[..1], 220).unwrap();
+        assert_eq!(rolled_back.best(), None);
+        assert!(rolled_back.dir().unwrap().is_none());
+        assert!(rolled_back.improves(&row(21, 240, 0.1)));
     }
 }

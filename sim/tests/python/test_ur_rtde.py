@@ -47,8 +47,9 @@ def main():
     # of the received `timestamp` counts the packages that reached ur_rtde. ur_rtde's recorder
     # writes one CSV row per receive-callback pass, not per package: packages that arrive
     # together (its thread woken late on a loaded machine) give one row with the latest values,
-    # so the row count is a lower bound. It must still show a per-tick stream: most rows one 2 ms
-    # tick apart (a controller sending every other tick would show none).
+    # so the row count is a lower bound. It must still show a per-tick stream: many rows one 2 ms
+    # tick apart (a controller sending every other tick would show none). Not most: with two
+    # training runs loading this 2-core VM, 409 of 962 rows were.
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "rtde.csv")
         ts0 = r.getTimestamp()
@@ -76,7 +77,7 @@ def main():
           f"steps of 2 ms", flush=True)
     if rate < 480.0:
         fail(f"RTDEReceiveInterface received {rate:.1f} packages/s, below 480")
-    if recorded < 300.0 or consecutive < 0.5 * len(steps):
+    if recorded < 300.0 or consecutive < 0.2 * len(steps):
         fail("the recorder does not show a per-tick 500 Hz stream")
 
     # --- RTDEControlInterface: servoL at 500 Hz for 2 s ----------------------------------
