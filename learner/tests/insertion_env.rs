@@ -252,6 +252,20 @@ fn exploration_resolves_into_the_sac_config_and_sac_overrides_win() {
     assert_eq!(sac.learning_starts, e.learning_starts);
     assert_eq!(sac.actor_delay, e.actor_delay);
     assert_eq!(sac.prior_weight, e.prior_weight);
+    assert_eq!(sac.gated_search, e.dmp_search);
+    let searching = LearnerConfig {
+        exploration: shared::config::ExplorationConfig {
+            dmp_search: 0.5,
+            ..cfg.exploration.clone()
+        },
+        ..cfg.clone()
+    };
+    assert_eq!(
+        resolve_sac_config(&searching, &admp_env)
+            .unwrap()
+            .gated_search,
+        0.5
+    );
     assert_eq!(sac.initial_action.len(), dim);
     assert_eq!(sac.prior_dims.len(), dim);
     assert!(sac.prior_dims[..14].iter().all(|&d| d == 1.0));

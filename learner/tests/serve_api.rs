@@ -165,10 +165,11 @@ fn runs_are_started_streamed_stopped_and_resumed() {
         m.body
     );
 
-    // An evaluation of the finished run (1 trial per group keeps it short).
+    // An evaluation of the finished run's last checkpoint (1 trial per group keeps it short).
     let r = svc.post(
         "/api/runs",
-        &json!({"kind": "eval", "run": "short", "episodes_per_group": 1}).to_string(),
+        &json!({"kind": "eval", "run": "short", "episodes_per_group": 1, "checkpoint": "last"})
+            .to_string(),
     );
     assert_eq!(r.status, 201, "{}", r.body);
     let eval_id = r.json()["id"].as_str().unwrap().to_owned();
@@ -179,7 +180,12 @@ fn runs_are_started_streamed_stopped_and_resumed() {
         |v| !matches!(v["state"].as_str(), Some("queued" | "running")),
     );
     assert_eq!(ev["state"], "finished", "{ev:#}");
-    assert!(ev["report"].as_str().unwrap().contains("| 4 |"), "{ev:#}");
+    let report = ev["report"].as_str().unwrap();
+    assert!(report.contains("| 4 |"), "{ev:#}");
+    assert!(
+        report.contains("checkpoints/step-") && !report.contains("best training success"),
+        "the last checkpoint was asked for: {report}"
+    );
     assert!(runs.join("short/eval.md").is_file());
 
     // A new service on the same directory lists the runs it finds there.

@@ -153,6 +153,9 @@ pub fn resolve_sac_config(
         if sac.actor_delay == sb3.actor_delay {
             sac.actor_delay = e.actor_delay;
         }
+        if sac.gated_search == sb3.gated_search {
+            sac.gated_search = e.dmp_search;
+        }
     }
     // A property of the reward, so it is filled for every method (docs/sac.md, "Bounded targets").
     if sac.target_max.is_none() {

@@ -99,6 +99,7 @@ impl<E: Environment> Trainer<E> {
             }
         } else {
             self.agent.act(&self.obs, false, &mut self.action);
+            self.search_gated_dims();
         }
         self.env
             .action_spec()
@@ -145,6 +146,36 @@ impl<E: Environment> Trainer<E> {
             episode_return,
             update,
         })
+    }
+
+    /// With probability `gated_search`, where the action gate is open, replaces the gated
+    /// dimensions of the behaviour action with a draw from the initial policy.
+    fn search_gated_dims(&mut self) {
+        let cfg = &self.agent.cfg;
+        let Some(gate) = &self.agent.gate else {
+            return;
+        };
+        if cfg.gated_search <= 0.0
+            || self.obs[gate.obs_index] < 0.5
+            || self.explore_rng.uniform(0.0, 1.0) >= cfg.gated_search as f32
+        {
+            return;
+        }
+        let mut noise = vec![0.0f32; gate.dims.len()];
+        self.explore_rng.fill_normal(&mut noise);
+        for (i, e) in gate.dims.clone().zip(noise) {
+            self.action[i] = match (cfg.initial_action.get(i), cfg.initial_std.len()) {
+                (None, _) => self.explore_rng.uniform(-1.0, 1.0),
+                (Some(m), n) => {
+                    let std = if n == 0 {
+                        1.0
+                    } else {
+                        cfg.initial_std[i.min(n - 1)]
+                    };
+                    (m.clamp(-0.95, 0.95).atanh() + std * f64::from(e)).tanh() as f32
+                }
+            };
+        }
     }
 
     /// Writes a checkpoint directory `step-<steps>` under `root` (atomically) and keeps the
@@ -314,6 +345,51 @@ mod tests {
         let (_, _, _, next_199, _) = tr.buffer.get(199);
         let (obs_200, ..) = tr.buffer.get(200);
         assert_ne!(next_199, obs_200);
+    }
+
+    /// Where the gate is open, `gated_search` of the behaviour actions take their gated
+    /// dimensions from the initial policy; elsewhere, and at 0, the actor's action stands.
+    #[test]
+    fn gated_search_draws_the_gated_dims_from_the_initial_policy() {
+        let mut tr = Trainer::new(Pendulum::new(0), &tiny(), 0);
+        tr.agent.gate = Some(crate::env::ActionGate {
+            obs_index: 0,
+            dims: 0..1,
+        });
+        tr.agent.cfg.initial_action = vec![0.9];
+        tr.agent.cfg.initial_std = vec![0.01];
+        let mut draw = |tr: &mut Trainer<Pendulum>, gate: f32| {
+            tr.obs[0] = gate;
+            tr.action[0] = -0.5;
+            tr.search_gated_dims();
+            tr.action[0]
+        };
+        assert_eq!(
+            draw(&mut tr, 1.0),
+            -0.5,
+            "gated_search 0 leaves the actor's action"
+        );
+        tr.agent.cfg.gated_search = 1.0;
+        assert_eq!(
+            draw(&mut tr, 0.0),
+            -0.5,
+            "a closed gate leaves the actor's action"
+        );
+        let a = draw(&mut tr, 1.0);
+        assert!(
+            (a - 0.9).abs() < 0.01,
+            "initial policy tanh(atanh(0.9) + 0.01 e): {a}"
+        );
+        tr.agent.cfg.gated_search = 0.5;
+        let searched = (0..2000).filter(|_| draw(&mut tr, 1.0) != -0.5).count();
+        assert!((900..1100).contains(&searched), "{searched} of 2000 at 0.5");
+        // Without an initial policy the draw is uniform in [-1, 1].
+        tr.agent.cfg.gated_search = 1.0;
+        tr.agent.cfg.initial_action.clear();
+        let u: Vec<f32> = (0..2000).map(|_| draw(&mut tr, 1.0)).collect();
+        assert!(u.iter().all(|a| (-1.0..=1.0).contains(a)));
+        let below = u.iter().filter(|a| **a < 0.0).count();
+        assert!((900..1100).contains(&below), "{below} of 2000 below 0");
     }
 
     /// Pendulum reporting its time limit as terminal, as an environment whose observation

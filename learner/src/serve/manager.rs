@@ -78,11 +78,13 @@ pub struct NewTrain {
     pub config: shared::config::LearnerConfig,
 }
 
-/// A new evaluation of an existing run's newest checkpoint.
+/// A new evaluation of an existing run's best or newest checkpoint.
 pub struct NewEval {
     pub run: String,
     pub episodes_per_group: u32,
     pub seed: Option<u64>,
+    /// `best` or `last`; `None`: `learner eval`'s default (the best if the run has one).
+    pub checkpoint: Option<String>,
 }
 
 pub struct Subscription<T> {
@@ -364,7 +366,7 @@ impl Manager {
         Ok(self.status_locked(&inner, &id))
     }
 
-    /// Queues `learner eval` of `new.run`'s newest checkpoint.
+    /// Queues `learner eval` of `new.run`'s best (or newest) checkpoint.
     pub fn start_eval(self: &Arc<Self>, new: NewEval) -> Result<Value, ManageError> {
         let mut inner = self.lock();
         if inner.shutting_down {
@@ -399,6 +401,10 @@ impl Manager {
         if let Some(s) = new.seed {
             args.push("--seed".into());
             args.push(s.to_string().into());
+        }
+        if let Some(c) = &new.checkpoint {
+            args.push("--checkpoint".into());
+            args.push(c.into());
         }
         args.extend(self.common_args());
         let mut run = Run::new(

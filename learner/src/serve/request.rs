@@ -162,7 +162,10 @@ pub fn parse_start(body: &[u8], base: &LearnerConfig) -> Result<StartRequest, Ba
             resolve_train(req, base).map(|t| StartRequest::Train(Box::new(t)))
         }
         "eval" => {
-            let mut f = Fields::new(map, &["kind", "run", "episodes_per_group", "seed"])?;
+            let mut f = Fields::new(
+                map,
+                &["kind", "run", "episodes_per_group", "seed", "checkpoint"],
+            )?;
             let run = f
                 .string("run")?
                 .ok_or_else(|| BadRequest("missing field `run` (the run to evaluate)".into()))?;
@@ -172,10 +175,20 @@ pub fn parse_start(body: &[u8], base: &LearnerConfig) -> Result<StartRequest, Ba
                     "field `episodes_per_group`: {episodes_per_group} is out of range [1, 10000]"
                 )));
             }
+            let checkpoint = f.string("checkpoint")?;
+            if let Some(c) = &checkpoint
+                && c != "best"
+                && c != "last"
+            {
+                return Err(BadRequest(format!(
+                    "field `checkpoint`: expected \"best\" or \"last\", got \"{c}\""
+                )));
+            }
             Ok(StartRequest::Eval(NewEval {
                 run,
                 episodes_per_group: episodes_per_group as u32,
                 seed: f.unsigned("seed")?,
+                checkpoint,
             }))
         }
         other => Err(BadRequest(format!(
@@ -292,6 +305,10 @@ mod tests {
         assert!(bad(r#"{"steps": 0}"#).starts_with("field `steps`"));
         assert!(bad(r#"{"kind": "dance"}"#).contains("unknown kind `dance`"));
         assert!(bad(r#"{"kind": "eval"}"#).contains("missing field `run`"));
+        assert!(
+            bad(r#"{"kind": "eval", "run": "r", "checkpoint": "first"}"#)
+                .contains("field `checkpoint`")
+        );
         let toml = serde_json::json!({"config": "[sac]\ntau = 7.0\n"}).to_string();
         let m = bad(&toml);
         assert!(m.starts_with("inline config:2:7: field `sac.tau`"), "{m}");

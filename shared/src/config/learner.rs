@@ -179,6 +179,13 @@ pub struct ExplorationConfig {
     pub learning_starts: u64,
     /// `sac.actor_delay`: critic-only updates before the actor and alpha learn.
     pub actor_delay: u64,
+    /// `sac.gated_search`: the probability that an episode whose DMP parameters Algorithm 1
+    /// leaves free draws them from the initial policy (DMP parameters 0, pre-squash std
+    /// `initial_dmp_std`) rather than from the actor: the paper's "search for an alternative"
+    /// nominal trajectory after a release. Without it the actor's proposals collapse onto a few
+    /// saturated vectors that the critics, with one such state per episode, cannot rank
+    /// (docs/learning.md, "DMP search").
+    pub dmp_search: f64,
 }
 
 impl Default for ExplorationConfig {
@@ -193,6 +200,7 @@ impl Default for ExplorationConfig {
             initial_alpha: 0.05,
             learning_starts: 1000,
             actor_delay: 3000,
+            dmp_search: 0.0,
         }
     }
 }
@@ -210,6 +218,7 @@ impl Validate for ExplorationConfig {
         v.range("initial_dmp_std", self.initial_dmp_std, 1e-4, 10.0);
         v.range("prior_weight", self.prior_weight, 0.0, 1e6);
         v.range("initial_alpha", self.initial_alpha, 1e-8, 100.0);
+        v.range("dmp_search", self.dmp_search, 0.0, 1.0);
     }
 }
 
@@ -255,6 +264,12 @@ pub struct SacConfig {
     pub prior_dims: Vec<f64>,
     /// The regulariser fades linearly to 0 over this many actor updates (0: it never fades).
     pub prior_decay: u64,
+    /// Probability that, where the environment's action gate is open (the gate's observation
+    /// component is 1), the behaviour action's gated dimensions are drawn from the initial
+    /// policy (`tanh(atanh(initial_action) + initial_std * N(0, 1))`, or uniform in [-1, 1]
+    /// without one) instead of from the actor. The stored transition holds the action taken, so
+    /// the critics learn from it as from any other. 0: the actor alone (Stable-Baselines3).
+    pub gated_search: f64,
     /// An upper bound of the discounted return (rewards only, no entropy): the soft TD target is
     /// clamped to it plus the discounted entropy bonus, `alpha max(0, H) / (1 - gamma)` with H
     /// the target entropy when alpha is tuned, else the uniform policy's |A| ln 2. A critic can
@@ -407,6 +422,7 @@ impl Default for SacConfig {
             prior_weight: 0.0,
             prior_dims: Vec::new(),
             prior_decay: 0,
+            gated_search: 0.0,
             target_max: None,
             critic_layer_norm: false,
         }
@@ -553,6 +569,7 @@ impl Validate for SacConfig {
         v.range_each("initial_std", &self.initial_std, 1e-4, 10.0);
         v.range("prior_weight", self.prior_weight, 0.0, 1e6);
         v.range_each("prior_dims", &self.prior_dims, 0.0, 1e6);
+        v.range("gated_search", self.gated_search, 0.0, 1.0);
         v.check(
             self.prior_weight == 0.0 || !self.initial_action.is_empty(),
             "prior_weight",
