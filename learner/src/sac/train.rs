@@ -358,7 +358,7 @@ mod tests {
         });
         tr.agent.cfg.initial_action = vec![0.9];
         tr.agent.cfg.initial_std = vec![0.01];
-        let mut draw = |tr: &mut Trainer<Pendulum>, gate: f32| {
+        let draw = |tr: &mut Trainer<Pendulum>, gate: f32| {
             tr.obs[0] = gate;
             tr.action[0] = -0.5;
             tr.search_gated_dims();
