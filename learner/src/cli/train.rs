@@ -233,12 +233,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     }
     bar.finish_and_clear();
     let dir = trainer.save_checkpoint(&ckpt_root, 2)?;
-    let curve = run.plot_learning_curve(&format!(
-        "{} / {} / seed {}",
-        task.name,
-        method_name(cfg.method),
-        cfg.seed
-    ))?;
+    let curve = run.plot_learning_curve(
+        &format!(
+            "{} / {} / seed {}",
+            task.name,
+            method_name(cfg.method),
+            cfg.seed
+        ),
+        best.best().map(|(step, _)| step),
+    )?;
     let train_s = train_started.elapsed().as_secs_f64();
     let trained = trainer.counters.steps - first_step;
     let converged = metrics::steps_to_converge(run.records());

@@ -283,8 +283,12 @@ impl RunDir {
     }
 
     /// Draws `learning_curve.png`: episode return (left axis) and the 20-episode success rate
-    /// against training steps.
-    pub fn plot_learning_curve(&self, title: &str) -> anyhow::Result<PathBuf> {
+    /// against training steps, with the best checkpoint's step (`best_step`) marked.
+    pub fn plot_learning_curve(
+        &self,
+        title: &str,
+        best_step: Option<u64>,
+    ) -> anyhow::Result<PathBuf> {
         use plotters::prelude::*;
         let path = self.root.join("learning_curve.png");
         let tmp = self.root.join(".learning_curve.png.tmp.png");
@@ -336,6 +340,16 @@ impl RunDir {
                 ))?
                 .label("collision fraction (cumulative)")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
+            if let Some(step) = best_step {
+                let x = step as f64;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(x, 0.0), (x, 1.0)],
+                        BLACK.mix(0.6).stroke_width(1),
+                    )))?
+                    .label("best checkpoint (learner eval's default)")
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.6)));
+            }
             chart
                 .configure_series_labels()
                 .border_style(BLACK)
