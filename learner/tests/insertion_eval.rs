@@ -33,6 +33,26 @@ fn learner(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Trains a `TINY` run of `steps` steps into `<dir>/run` and returns that directory.
+fn train_tiny(dir: &Path, steps: &str) -> std::path::PathBuf {
+    let cfg = dir.join("learner.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = dir.join("run");
+    learner(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--threads",
+        "1",
+        "--steps",
+        steps,
+    ]);
+    run
+}
+
 /// The rows of the four groups: (success rate, avg steps or None, trials).
 fn group_rows(md: &str) -> Vec<(f64, Option<f64>, u32)> {
     md.lines()
@@ -143,23 +163,9 @@ fn tiny_run_trains_resumes_and_evaluates_four_groups() {
 #[test]
 fn the_best_checkpoint_is_kept_and_evaluated_by_default() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("learner.toml");
-    std::fs::write(&cfg, TINY).unwrap();
-    let run = dir.path().join("run");
-    let run_s = run.to_str().unwrap();
     // `none` on l-a2 collides within a few steps: 400 steps are more than 20 episodes.
-    learner(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        run_s,
-        "--quiet",
-        "--threads",
-        "1",
-        "--steps",
-        "400",
-    ]);
+    let run = train_tiny(dir.path(), "400");
+    let run_s = run.to_str().unwrap();
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     let best_step = summary["best_step"].as_u64().expect("a best checkpoint");
@@ -230,22 +236,8 @@ fn the_best_checkpoint_is_kept_and_evaluated_by_default() {
 #[test]
 fn without_a_best_checkpoint_eval_takes_the_last() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("learner.toml");
-    std::fs::write(&cfg, TINY).unwrap();
-    let run = dir.path().join("run");
+    let run = train_tiny(dir.path(), "20");
     let run_s = run.to_str().unwrap();
-    learner(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        run_s,
-        "--quiet",
-        "--threads",
-        "1",
-        "--steps",
-        "20",
-    ]);
     assert!(!run.join("best").exists());
     let md = learner(&[
         "eval",

@@ -510,18 +510,7 @@ mod tests {
                 end_step: step * (i as u64 + 1),
                 steps: step as u32,
                 outcome: (*o).to_owned(),
-                episode_return: 0.0,
-                peak_force: 0.0,
-                final_distance: 0.0,
-                success_rate_20: 0.0,
-                collision_pct: 0.0,
-                dmp_frozen: false,
-                wall_s: 0.0,
-                alpha: None,
-                entropy: None,
-                critic_loss: None,
-                q_value: None,
-                prior_deviation: None,
+                ..EpisodeRow::default()
             };
             records.push(row.record());
             let mut row = row;

@@ -25,7 +25,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 }
 
 /// One row of `episodes.csv`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeRow {
     pub episode: u64,
     /// Training step at the end of the episode.
@@ -372,20 +372,8 @@ mod tests {
         EpisodeRow {
             episode,
             end_step,
-            steps: 10,
-            outcome: "success".to_owned(),
-            episode_return: 0.0,
-            peak_force: 0.0,
-            final_distance: 0.0,
             success_rate_20,
-            collision_pct: 0.0,
-            dmp_frozen: false,
-            wall_s: 0.0,
-            alpha: None,
-            entropy: None,
-            critic_loss: None,
-            q_value: None,
-            prior_deviation: None,
+            ..EpisodeRow::default()
         }
     }
 
