@@ -11,7 +11,7 @@
 
 use super::policy::linear_vars;
 use super::rng::Stream;
-use tch::{Device, Tensor, nn::VarStore};
+use tch::{Device, Kind, Tensor, nn::VarStore};
 
 pub const N_CRITICS: i64 = 2;
 
@@ -121,6 +121,93 @@ impl TwinCritic {
         h
     }
 
+    /// [`TwinCritic::forward`] without autograd, keeping what [`TwinCritic::backward`] needs:
+    /// `x` is the critics' input `[batch, |S| + |A|]` (observation, then action). Returns the
+    /// values `[2, batch, 1]`.
+    pub(crate) fn forward_taped(&self, x: &Tensor) -> (Tensor, CriticTape) {
+        tch::no_grad(|| {
+            let (batch, width) = (x.size()[0], x.size()[1]);
+            let mut h = x.unsqueeze(0).expand([N_CRITICS, batch, width], false);
+            let last = self.layers.len() - 1;
+            let mut tape = CriticTape {
+                inputs: Vec::with_capacity(self.layers.len()),
+                normed: Vec::new(),
+                outputs: Vec::with_capacity(last),
+            };
+            for (i, (w, b)) in self.layers.iter().enumerate() {
+                let z = b.baddbmm(&h, w, 1.0, 1.0);
+                tape.inputs.push(h);
+                if i == last {
+                    return (z, tape);
+                }
+                let mut a = match self.norms.get(i) {
+                    Some((gain, offset)) => {
+                        let (normed, rstd) = normalise(&z);
+                        let a = &normed * gain + offset;
+                        tape.normed.push((normed, rstd));
+                        a
+                    }
+                    None => z,
+                };
+                let _ = a.relu_();
+                tape.outputs.push(a.shallow_clone());
+                h = a;
+            }
+            unreachable!("a critic has an output layer")
+        })
+    }
+
+    /// The backward pass of [`TwinCritic::forward_taped`] for `dq` = dL/dQ `[2, batch, 1]`.
+    /// With `param_grads`, each parameter's gradient is written (not added) into its `.grad`
+    /// (the optimiser's flat buffer). With `input_cols = Some((start, len))`, returns dL/dx for
+    /// those input columns summed over the two critics, `[batch, len]`.
+    pub(crate) fn backward(
+        &self,
+        tape: &CriticTape,
+        dq: &Tensor,
+        param_grads: bool,
+        input_cols: Option<(i64, i64)>,
+    ) -> Option<Tensor> {
+        tch::no_grad(|| {
+            let mut dz = dq.shallow_clone();
+            for i in (0..self.layers.len()).rev() {
+                let (w, b) = &self.layers[i];
+                let input = &tape.inputs[i];
+                if param_grads {
+                    let _ = input.transpose(1, 2).bmm_out(&w.grad(), &dz);
+                    let _ = dz.sum_intlist_out(&b.grad(), [1i64].as_slice(), true, None::<Kind>);
+                }
+                if i == 0 {
+                    return input_cols.map(|(start, len)| {
+                        dz.bmm(&w.narrow(1, start, len).transpose(1, 2))
+                            .sum_dim_intlist(0, false, None::<Kind>)
+                    });
+                }
+                // Back through layer i - 1's ReLU and normalisation.
+                let dh = dz.bmm(&w.transpose(1, 2));
+                let da = tape.outputs[i - 1].threshold_backward(&dh, 0.0);
+                dz = match self.norms.get(i - 1) {
+                    Some((gain, offset)) => {
+                        let (normed, rstd) = &tape.normed[i - 1];
+                        if param_grads {
+                            let dims = [1i64].as_slice();
+                            let _ = (&da * normed).sum_intlist_out(
+                                &gain.grad(),
+                                dims,
+                                true,
+                                None::<Kind>,
+                            );
+                            let _ = da.sum_intlist_out(&offset.grad(), dims, true, None::<Kind>);
+                        }
+                        normalise_backward(&(da * gain), normed, rstd)
+                    }
+                    None => da,
+                };
+            }
+            None
+        })
+    }
+
     /// The elementwise minimum of the two critics, `[batch, 1]`.
     pub fn min_q(q: &Tensor) -> Tensor {
         q.amin(0, false)
@@ -140,6 +227,32 @@ impl TwinCritic {
     pub fn copy_from(&self, src: &TwinCritic) {
         polyak_update(&self.params(), &src.params(), 1.0);
     }
+}
+
+/// What [`TwinCritic::backward`] needs from its forward pass.
+#[derive(Debug)]
+pub(crate) struct CriticTape {
+    /// Each layer's input `[2, batch, fan_in]`.
+    inputs: Vec<Tensor>,
+    /// Each hidden layer's normalised pre-activation and 1 / std (with layer norm).
+    normed: Vec<(Tensor, Tensor)>,
+    /// Each hidden layer's output after the ReLU.
+    outputs: Vec<Tensor>,
+}
+
+/// Layer normalisation over the last dimension without affine: (normed, 1 / std).
+fn normalise(z: &Tensor) -> (Tensor, Tensor) {
+    let (var, mean) = z.var_mean_correction([-1i64].as_slice(), 0, true);
+    let rstd = (var + LAYER_NORM_EPS).rsqrt();
+    ((z - mean) * &rstd, rstd)
+}
+
+/// dL/dz of [`normalise`] from dL/dnormed: rstd (g - mean(g) - n mean(g n)).
+fn normalise_backward(grad: &Tensor, normed: &Tensor, rstd: &Tensor) -> Tensor {
+    let dims = [-1i64].as_slice();
+    let mean_g = grad.mean_dim(dims, true, None::<Kind>);
+    let mean_gn = (grad * normed).mean_dim(dims, true, None::<Kind>);
+    (grad - mean_g - normed * mean_gn) * rstd
 }
 
 /// target <- (1 - tau) target + tau source, in place and without autograd (one fused `lerp_`

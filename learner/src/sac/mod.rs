@@ -246,7 +246,148 @@ impl Sac {
     /// One gradient step on `batch`, in Stable-Baselines3's order: the entropy coefficient
     /// (with the batch's log pi), the critics against the soft TD target, the actor against
     /// the updated critics, then the Polyak step of the targets.
+    ///
+    /// The critics' and the actor's gradients are computed by hand-written backward passes
+    /// ([`TwinCritic::backward`], [`Actor::backward`]) written straight into the optimisers'
+    /// flat gradient buffers, with no autograd graph: at these sizes libtorch's autograd
+    /// bookkeeping, its gradient accumulation and the many small ops of the squashed Gaussian's
+    /// backward were a fifth of the update. The arithmetic is autograd's (a test compares the
+    /// two), except that the log density's derivative uses its closed form,
+    /// d log pi / du = 2 tanh(u) from the Jacobian term, and the actor's loss needs the critics'
+    /// gradient with respect to the action columns only.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let b = batch.obs.size()[0];
+        let a = self.act_dim;
+        let n = b as f64;
+        self.noise_buf.resize((2 * b * a) as usize, 0.0);
+        self.noise_rng.fill_normal(&mut self.noise_buf);
+        let noise = Tensor::from_slice(&self.noise_buf)
+            .view([2, b, a])
+            .to_device(self.device);
+        let eps = noise.get(0);
+        let (mu, raw_log_std, actor_tape) = self.actor.forward_taped(&batch.obs);
+        let train_actor = self.updates >= self.cfg.actor_delay;
+        let alpha = if self.cfg.auto_entropy {
+            self.alpha()
+        } else {
+            self.cfg.initial_alpha
+        };
+        let (a_pi, logp_pi, log_std) = tch::no_grad(|| {
+            let log_std = raw_log_std.clamp(policy::LOG_STD_MIN, policy::LOG_STD_MAX);
+            let (a_pi, logp_pi) = squashed_gaussian(&mu, &log_std, &eps);
+            (a_pi, logp_pi, log_std)
+        });
+        let mean_log_prob = logp_pi.mean(Kind::Float).double_value(&[]);
+        let alpha_loss = if self.cfg.auto_entropy && train_actor {
+            self.alpha_step(&logp_pi)
+        } else {
+            0.0
+        };
+
+        let target = tch::no_grad(|| {
+            let (a_next, logp_next) = self.actor.sample(&batch.next_obs, &noise.get(1));
+            let a_next = self.gated(&a_next, &batch.next_obs);
+            let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
+            let y = td_target(
+                &batch.rewards,
+                &batch.terminated,
+                &q_next,
+                &logp_next,
+                self.cfg.gamma,
+                alpha,
+            );
+            match self.target_ceiling(alpha) {
+                Some(ceiling) => y.clamp_max(ceiling),
+                None => y,
+            }
+        });
+        let critic_loss = {
+            let x = Tensor::cat(&[&batch.obs, &self.gated(&batch.actions, &batch.obs)], 1);
+            let (q, tape) = self.critic.forward_taped(&x);
+            let err = tch::no_grad(|| q - target.unsqueeze(0));
+            // d/dQ of the mean over both critics' 2 b squared errors.
+            let dq = tch::no_grad(|| &err * (1.0 / n));
+            self.critic.backward(&tape, &dq, true, None);
+            self.critic_opt.step();
+            tch::no_grad(|| err.square().mean(Kind::Float)).double_value(&[])
+        };
+
+        let (mut actor_loss, mut q_pi_mean, mut prior_deviation) = (0.0, 0.0, 0.0);
+        if train_actor {
+            let weight = self.prior_weight_now();
+            let d_out = tch::no_grad(|| {
+                let a_gated = self.gated(&a_pi, &batch.obs);
+                let x = Tensor::cat(&[&batch.obs, &a_gated], 1);
+                let (q, tape) = self.critic.forward_taped(&x);
+                let (q0, q1) = (q.get(0), q.get(1));
+                let q_pi = q0.minimum(&q1);
+                // d(-mean_b min(Q0, Q1)) / dQ_k, split evenly on a tie as `amin` does.
+                let tie = q0.eq_tensor(&q1).to_kind(q.kind()) * 0.5;
+                let dq = Tensor::stack(
+                    &[
+                        (q0.lt_tensor(&q1).to_kind(q.kind()) + &tie) * (-1.0 / n),
+                        (q1.lt_tensor(&q0).to_kind(q.kind()) + tie) * (-1.0 / n),
+                    ],
+                    0,
+                );
+                let d_gated = self
+                    .critic
+                    .backward(&tape, &dq, false, Some((self.obs_dim, a)))
+                    .expect("the critics return the action columns' gradient");
+                let d_action = self.gated(&d_gated, &batch.obs);
+                let entropy_term = (&logp_pi * alpha).mean(Kind::Float).double_value(&[]);
+                q_pi_mean = q_pi.mean(Kind::Float).double_value(&[]);
+                let mut loss = entropy_term - q_pi_mean;
+                // u = mu + sigma eps, a = tanh(u); log pi has d/du = 2 tanh(u), d/dlog sigma = -1.
+                let du = &d_action * (-a_pi.square() + 1.0) + &a_pi * (2.0 * alpha / n);
+                let mut d_mu = du.shallow_clone();
+                if let Some((prior, dims)) = &self.prior
+                    && weight > 0.0
+                {
+                    let mean = mu.tanh();
+                    let gap = &mean - prior;
+                    let deviation = (gap.square() * dims).sum_dim_intlist(1, false, Kind::Float)
+                        / self.prior_dims_sum;
+                    prior_deviation = deviation.mean(Kind::Float).double_value(&[]);
+                    // TD3+BC's scaling: the term is comparable to the Q term whatever the reward scale.
+                    let scale = weight * q_pi.abs().mean(Kind::Float).double_value(&[]).max(1e-3);
+                    loss += prior_deviation * scale;
+                    let k = 2.0 * scale / (n * self.prior_dims_sum);
+                    d_mu += gap * dims * (-mean.square() + 1.0) * k;
+                }
+                actor_loss = loss;
+                let in_range = raw_log_std
+                    .ge(policy::LOG_STD_MIN)
+                    .logical_and(&raw_log_std.le(policy::LOG_STD_MAX))
+                    .to_kind(raw_log_std.kind());
+                let d_log_std = (du * log_std.exp() * &eps - alpha / n) * in_range;
+                Tensor::cat(&[d_mu, d_log_std], 1)
+            });
+            self.actor.backward(&actor_tape, &d_out);
+            self.actor_opt.step();
+        }
+
+        polyak_update(
+            &[self.critic_target_flat.shallow_clone()],
+            &[self.critic_opt.flat_params()],
+            self.cfg.tau,
+        );
+        self.updates += 1;
+        UpdateStats {
+            critic_loss,
+            actor_loss,
+            alpha_loss,
+            alpha,
+            mean_log_prob,
+            q_pi: q_pi_mean,
+            prior_deviation,
+        }
+    }
+
+    /// [`Sac::update`] through libtorch's autograd: the reference the hand-written backward
+    /// passes are tested against.
+    #[cfg(test)]
+    fn update_autograd(&mut self, batch: &Batch) -> UpdateStats {
         let b = batch.obs.size()[0];
         let a = self.act_dim;
         self.noise_buf.resize((2 * b * a) as usize, 0.0);
@@ -625,6 +766,118 @@ mod tests {
         assert!((sac.prior_weight_now() - 1.0).abs() < 1e-12);
         sac.updates = 500;
         assert_eq!(sac.prior_weight_now(), 0.0);
+    }
+
+    /// The hand-written backward passes compute autograd's gradients, losses and steps (to
+    /// rounding), with and without every optional term: layer-normalised critics, a gate,
+    /// a prior, terminal transitions, the actor's delay, the log-std clamp.
+    #[test]
+    fn hand_written_update_equals_autograd() {
+        let plain = small_cfg();
+        let everything = SacConfig {
+            critic_layer_norm: true,
+            initial_action: vec![0.2, -0.4, 0.6],
+            // ln 10 > 2: the first dimension's log std is clamped, the others are not.
+            initial_std: vec![10.0, 0.5, 1.0],
+            prior_weight: 0.5,
+            actor_delay: 1,
+            target_max: Some(3.0),
+            ..small_cfg()
+        };
+        for (name, cfg, gate) in [
+            ("plain", plain, None),
+            (
+                "everything",
+                everything,
+                Some(crate::env::ActionGate {
+                    obs_index: 1,
+                    dims: 1..3,
+                }),
+            ),
+        ] {
+            let build = || {
+                let mut sac = Sac::new(&cfg, 4, 3, 7);
+                sac.gate = gate.clone();
+                sac
+            };
+            let (mut manual, mut reference) = (build(), build());
+            let mut buf = ReplayBuffer::new(64, 4, 3);
+            for i in 0..64 {
+                let x = i as f32 / 64.0;
+                let gate_open = if i % 3 == 0 { 1.0 } else { 0.0 };
+                buf.push(
+                    &[x, gate_open, -x, 0.3],
+                    &[x - 0.5, 0.8 - x, 0.1],
+                    -x,
+                    &[x * x, gate_open, x, -0.2],
+                    i % 7 == 0,
+                );
+            }
+            let max_diff = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+            let (mut rng_a, mut rng_b) = (Stream::new(0, 9), Stream::new(0, 9));
+            for update in 0..4 {
+                let m = manual.update(&buf.sample(16, &mut rng_a, Device::Cpu));
+                let r = reference.update_autograd(&buf.sample(16, &mut rng_b, Device::Cpu));
+                for (what, x, y) in [
+                    ("critic loss", m.critic_loss, r.critic_loss),
+                    ("actor loss", m.actor_loss, r.actor_loss),
+                    ("alpha loss", m.alpha_loss, r.alpha_loss),
+                    ("q_pi", m.q_pi, r.q_pi),
+                    ("prior deviation", m.prior_deviation, r.prior_deviation),
+                    ("log pi", m.mean_log_prob, r.mean_log_prob),
+                ] {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * (1.0 + x.abs()),
+                        "{name}, update {update}, {what}: {x} vs {y}"
+                    );
+                }
+                for (what, g_m, g_r) in [
+                    (
+                        "critic",
+                        manual.critic_opt.flat_grads(),
+                        reference.critic_opt.flat_grads(),
+                    ),
+                    (
+                        "actor",
+                        manual.actor_opt.flat_grads(),
+                        reference.actor_opt.flat_grads(),
+                    ),
+                ] {
+                    let scale = g_r.abs().max().double_value(&[]);
+                    if what == "actor" && update < cfg.actor_delay {
+                        assert_eq!(scale, 0.0, "{name}: the actor waits");
+                        continue;
+                    }
+                    assert!(scale > 0.0, "{name}, update {update}: no {what} gradient");
+                    let d = max_diff(&g_m, &g_r);
+                    assert!(
+                        d <= 1e-4 * scale,
+                        "{name}, update {update}, {what} gradients differ by {d} of {scale}"
+                    );
+                }
+            }
+            for (what, a, b) in [
+                (
+                    "critic",
+                    manual.critic_opt.flat_params(),
+                    reference.critic_opt.flat_params(),
+                ),
+                (
+                    "actor",
+                    manual.actor_opt.flat_params(),
+                    reference.actor_opt.flat_params(),
+                ),
+                (
+                    "target",
+                    manual.critic_target_flat.shallow_clone(),
+                    reference.critic_target_flat.shallow_clone(),
+                ),
+            ] {
+                let d = max_diff(&a, &b);
+                assert!(d < 1e-5, "{name}: {what} parameters differ by {d}");
+            }
+            assert!((manual.alpha() - reference.alpha()).abs() < 1e-6);
+        }
     }
 
     #[test]

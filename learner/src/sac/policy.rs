@@ -149,6 +149,51 @@ impl Actor {
         (mu, log_std)
     }
 
+    /// [`Actor::forward`] without autograd, keeping what [`Actor::backward`] needs. Returns
+    /// mu and the log standard deviation before its clamp, each `[batch, |A|]`.
+    pub(crate) fn forward_taped(&self, obs: &Tensor) -> (Tensor, Tensor, ActorTape) {
+        tch::no_grad(|| {
+            let mut tape = ActorTape {
+                inputs: Vec::with_capacity(self.hidden.len() + 1),
+            };
+            let mut x = obs.shallow_clone();
+            for (w, b) in &self.hidden {
+                let mut h = b.addmm(&x, w);
+                let _ = h.relu_();
+                tape.inputs.push(x);
+                x = h;
+            }
+            let out = self.head.1.addmm(&x, &self.head.0);
+            tape.inputs.push(x);
+            let mu = out.narrow(1, 0, self.act_dim);
+            let raw_log_std = out.narrow(1, self.act_dim, self.act_dim);
+            (mu, raw_log_std, tape)
+        })
+    }
+
+    /// The backward pass of [`Actor::forward_taped`] for `d_out` = dL/d[mu, raw log std]
+    /// `[batch, 2 |A|]`: every parameter's gradient is written (not added) into its `.grad`.
+    pub(crate) fn backward(&self, tape: &ActorTape, d_out: &Tensor) {
+        tch::no_grad(|| {
+            let layers: Vec<&(Tensor, Tensor)> = self
+                .hidden
+                .iter()
+                .chain(std::iter::once(&self.head))
+                .collect();
+            let mut dz = d_out.shallow_clone();
+            for i in (0..layers.len()).rev() {
+                let (w, b) = layers[i];
+                let input = &tape.inputs[i];
+                let _ = input.transpose(0, 1).mm_out(&w.grad(), &dz);
+                let _ = dz.sum_intlist_out(&b.grad(), [0i64].as_slice(), false, None::<Kind>);
+                if i > 0 {
+                    // The input of layer i is layer i - 1's ReLU output.
+                    dz = input.threshold_backward(&dz.mm(&w.transpose(0, 1)), 0.0);
+                }
+            }
+        })
+    }
+
     /// Reparameterised sample a = tanh(mu + sigma * noise) and its log density `[batch, 1]`.
     pub fn sample(&self, obs: &Tensor, noise: &Tensor) -> (Tensor, Tensor) {
         let (mu, log_std) = self.forward(obs);
@@ -163,6 +208,12 @@ impl Actor {
     pub fn trainable(&self) -> Vec<Tensor> {
         self.vs.trainable_variables()
     }
+}
+
+/// What [`Actor::backward`] needs from its forward pass: each layer's input.
+#[derive(Debug)]
+pub(crate) struct ActorTape {
+    inputs: Vec<Tensor>,
 }
 
 /// a = tanh(mu + exp(log_std) * noise) and log pi(a) summed over action dimensions, `[batch, 1]`.

@@ -7,6 +7,7 @@
 
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 /// A ChaCha8 stream with a serialisable position.
@@ -55,26 +56,13 @@ impl Stream {
         self.0.random_range(0..n)
     }
 
-    /// Fills `out` with standard normal samples (Box-Muller on pairs of uniforms).
+    /// Fills `out` with standard normal samples (rand_distr's ziggurat: one 64-bit draw per
+    /// sample almost always, about 4x faster than Box-Muller's logarithm and sine; a SAC update
+    /// draws 2 x 256 x 26 of them).
     pub fn fill_normal(&mut self, out: &mut [f32]) {
-        let mut chunks = out.chunks_exact_mut(2);
-        for pair in &mut chunks {
-            let (a, b) = self.normal_pair();
-            pair[0] = a;
-            pair[1] = b;
+        for x in out.iter_mut() {
+            *x = self.0.sample(StandardNormal);
         }
-        if let [last] = chunks.into_remainder() {
-            *last = self.normal_pair().0;
-        }
-    }
-
-    fn normal_pair(&mut self) -> (f32, f32) {
-        // u1 in (0, 1] so ln(u1) is finite.
-        let u1 = 1.0 - self.0.random::<f64>();
-        let u2 = self.0.random::<f64>();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let t = std::f64::consts::TAU * u2;
-        ((r * t.cos()) as f32, (r * t.sin()) as f32)
     }
 
     pub fn next_u64(&mut self) -> u64 {
