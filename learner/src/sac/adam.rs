@@ -128,6 +128,9 @@ impl Adam {
         let bc1 = 1.0 - self.beta1.powf(t);
         let bc2_sqrt = (1.0 - self.beta2.powf(t)).sqrt();
         let step_size = self.lr / bc1;
+        if self.fused_step(step_size, bc2_sqrt) {
+            return;
+        }
         tch::no_grad(|| {
             let g = &self.grads;
             let _ = self.m.lerp_(g, 1.0 - self.beta1);
@@ -138,6 +141,45 @@ impl Adam {
                 .params
                 .g_sub_(&(&self.m / denom).g_mul_scalar_(step_size));
         });
+    }
+
+    /// The step as one pass over the four buffers, where they are contiguous f32 on the CPU
+    /// (else `false`, and `step` runs libtorch's ops): the nine libtorch calls each read and
+    /// write a whole buffer, and at 170,000 parameters they were 7 % of a SAC update.
+    fn fused_step(&mut self, step_size: f64, bc2_sqrt: f64) -> bool {
+        let buffers = [&self.params, &self.grads, &self.m, &self.v];
+        let n = self.params.numel();
+        if buffers.iter().any(|t| {
+            t.device() != tch::Device::Cpu
+                || t.kind() != tch::Kind::Float
+                || !t.is_contiguous()
+                || t.numel() != n
+        }) {
+            return false;
+        }
+        let c = AdamConstants {
+            w1: (1.0 - self.beta1) as f32,
+            w2: (1.0 - self.beta2) as f32,
+            bc2_sqrt: bc2_sqrt as f32,
+            eps: self.eps as f32,
+            step_size: step_size as f32,
+        };
+        // SAFETY: the four buffers are distinct allocations (each made by `zeros` /
+        // `zeros_like` in `new`) of `n` contiguous f32 on the CPU, checked above, and nothing
+        // else touches them during the step (`&mut self`).
+        unsafe {
+            let p = std::slice::from_raw_parts_mut(self.params.data_ptr() as *mut f32, n);
+            let g = std::slice::from_raw_parts(self.grads.data_ptr() as *const f32, n);
+            let m = std::slice::from_raw_parts_mut(self.m.data_ptr() as *mut f32, n);
+            let v = std::slice::from_raw_parts_mut(self.v.data_ptr() as *mut f32, n);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                adam_pass_avx2(p, g, m, v, &c);
+                return true;
+            }
+            adam_pass(p, g, m, v, &c);
+        }
+        true
     }
 
     /// Backward of `loss`, then a step (gradients are zeroed first).
@@ -194,6 +236,39 @@ impl Adam {
     }
 }
 
+struct AdamConstants {
+    w1: f32,
+    w2: f32,
+    bc2_sqrt: f32,
+    eps: f32,
+    step_size: f32,
+}
+
+/// PyTorch's single-tensor Adam per element, in f32 as libtorch computes it for f32 tensors:
+/// m = lerp(m, g, 1 - beta1), v = lerp(v, g^2, 1 - beta2),
+/// p -= step_size m / (sqrt(v) / sqrt(1 - beta2^t) + eps).
+#[inline(always)]
+fn adam_pass(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &AdamConstants) {
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        *m += c.w1 * (g - *m);
+        *v += c.w2 * (g * g - *v);
+        *p -= *m / (v.sqrt() / c.bc2_sqrt + c.eps) * c.step_size;
+    }
+}
+
+/// [`adam_pass`] compiled for AVX2 (eight lanes; the default target has four).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn adam_pass_avx2(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    c: &AdamConstants,
+) {
+    adam_pass(p, g, m, v, c);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -201,6 +276,30 @@ mod tests {
 
     /// Same trajectory as tch's (libtorch's C++) Adam on a small quadratic in two tensors of
     /// different shapes (so the flat layout's offsets matter).
+    /// The one-pass f32 step (fused) and libtorch's ops (taken for f64) agree.
+    #[test]
+    fn fused_step_matches_the_libtorch_ops() {
+        let init = [0.5f64, -1.0, 2.0, 0.0, 3.0, -0.25, 1.5];
+        let run = |kind: Kind| -> Vec<f64> {
+            let p = Tensor::from_slice(&init)
+                .to_kind(kind)
+                .set_requires_grad(true);
+            let mut opt = Adam::new(vec![p.shallow_clone()], 0.05);
+            for step in 0..30 {
+                let target = Tensor::from_slice(&[1.0f64, 0.0, -1.0, 2.0, 0.5, 0.0, -2.0])
+                    .to_kind(kind)
+                    * (1.0 + 0.1 * step as f64);
+                opt.backward_step(&(&p - target).square().sum(kind));
+            }
+            Vec::<f64>::try_from(p.detach().to_kind(Kind::Double)).unwrap()
+        };
+        let (fused, ops) = (run(Kind::Float), run(Kind::Double));
+        for (a, b) in fused.iter().zip(&ops) {
+            assert!((a - b).abs() < 1e-5, "{fused:?} vs {ops:?}");
+        }
+        assert!((fused[0] - init[0]).abs() > 0.1, "Adam did not move");
+    }
+
     #[test]
     fn matches_libtorch_adam() {
         let vs_a = tch::nn::VarStore::new(Device::Cpu);
