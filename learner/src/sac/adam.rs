@@ -173,10 +173,15 @@ impl Adam {
             let m = std::slice::from_raw_parts_mut(self.m.data_ptr() as *mut f32, n);
             let v = std::slice::from_raw_parts_mut(self.v.data_ptr() as *mut f32, n);
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                adam_pass_avx2(p, g, m, v, &c);
-                return true;
+            {
+                let _flushed = DenormalsFlushed::new();
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    adam_pass_avx2(p, g, m, v, &c);
+                } else {
+                    adam_pass(p, g, m, v, &c);
+                }
             }
+            #[cfg(not(target_arch = "x86_64"))]
             adam_pass(p, g, m, v, &c);
         }
         true
@@ -233,6 +238,43 @@ impl Adam {
         }
         self.steps = steps;
         Ok(())
+    }
+}
+
+/// Flush-to-zero and denormals-are-zero on this thread while it lives (the previous MXCSR is
+/// restored on drop). The second moments of parameters whose gradients are tiny or zero decay
+/// into the denormal range (v shrinks by beta2 per step), where every x86 operation on them is
+/// about a hundred times slower: on Pendulum this made Adam a quarter of the update. Values
+/// below 1.2e-38 contribute nothing to a step of size ~1e-4 anyway.
+#[cfg(target_arch = "x86_64")]
+struct DenormalsFlushed {
+    saved: u32,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl DenormalsFlushed {
+    const FTZ_DAZ: u32 = (1 << 15) | (1 << 6);
+
+    fn new() -> Self {
+        let mut saved: u32 = 0;
+        // SAFETY: stmxcsr stores the 32-bit SSE control/status register to the given address;
+        // ldmxcsr loads it. Only the flush bits change; exceptions stay masked as they were.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut saved, options(nostack, preserves_flags));
+            let flushed = saved | Self::FTZ_DAZ;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &flushed, options(nostack, preserves_flags));
+        }
+        Self { saved }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Drop for DenormalsFlushed {
+    fn drop(&mut self) {
+        // SAFETY: restores the register saved in `new`.
+        unsafe {
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved, options(nostack, preserves_flags));
+        }
     }
 }
 
