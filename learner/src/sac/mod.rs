@@ -259,19 +259,11 @@ impl Sac {
         let b = batch.obs.size()[0];
         let a = self.act_dim;
         let n = b as f64;
-        self.noise_buf.resize((2 * b * a) as usize, 0.0);
-        self.noise_rng.fill_normal(&mut self.noise_buf);
-        let noise = Tensor::from_slice(&self.noise_buf)
-            .view([2, b, a])
-            .to_device(self.device);
+        let noise = self.policy_noise(b);
         let eps = noise.get(0);
         let (mu, raw_log_std, actor_tape) = self.actor.forward_taped(&batch.obs);
         let train_actor = self.updates >= self.cfg.actor_delay;
-        let alpha = if self.cfg.auto_entropy {
-            self.alpha()
-        } else {
-            self.cfg.initial_alpha
-        };
+        let alpha = self.entropy_coefficient();
         let (a_pi, logp_pi, log_std) = tch::no_grad(|| {
             let log_std = raw_log_std.clamp(policy::LOG_STD_MIN, policy::LOG_STD_MAX);
             let (a_pi, logp_pi) = squashed_gaussian(&mu, &log_std, &eps);
@@ -284,23 +276,7 @@ impl Sac {
             0.0
         };
 
-        let target = tch::no_grad(|| {
-            let (a_next, logp_next) = self.actor.sample(&batch.next_obs, &noise.get(1));
-            let a_next = self.gated(&a_next, &batch.next_obs);
-            let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
-            let y = td_target(
-                &batch.rewards,
-                &batch.terminated,
-                &q_next,
-                &logp_next,
-                self.cfg.gamma,
-                alpha,
-            );
-            match self.target_ceiling(alpha) {
-                Some(ceiling) => y.clamp_max(ceiling),
-                None => y,
-            }
-        });
+        let target = self.soft_target(batch, &noise.get(1), alpha);
         let critic_loss = {
             let x = Tensor::cat(&[&batch.obs, &self.gated(&batch.actions, &batch.obs)], 1);
             let (q, tape) = self.critic.forward_taped(&x);
@@ -367,12 +343,7 @@ impl Sac {
             self.actor_opt.step();
         }
 
-        polyak_update(
-            &[self.critic_target_flat.shallow_clone()],
-            &[self.critic_opt.flat_params()],
-            self.cfg.tau,
-        );
-        self.updates += 1;
+        self.finish_update();
         UpdateStats {
             critic_loss,
             actor_loss,
@@ -388,46 +359,20 @@ impl Sac {
     /// passes are tested against.
     #[cfg(test)]
     fn update_autograd(&mut self, batch: &Batch) -> UpdateStats {
-        let b = batch.obs.size()[0];
-        let a = self.act_dim;
-        self.noise_buf.resize((2 * b * a) as usize, 0.0);
-        self.noise_rng.fill_normal(&mut self.noise_buf);
-        let noise = Tensor::from_slice(&self.noise_buf)
-            .view([2, b, a])
-            .to_device(self.device);
+        let noise = self.policy_noise(batch.obs.size()[0]);
         let (mu, log_std) = self.actor.forward(&batch.obs);
         let (a_pi, logp_pi) = squashed_gaussian(&mu, &log_std, &noise.get(0));
         let mean_log_prob = logp_pi.mean(Kind::Float).double_value(&[]);
         let train_actor = self.updates >= self.cfg.actor_delay;
 
-        let alpha = if self.cfg.auto_entropy {
-            self.alpha()
-        } else {
-            self.cfg.initial_alpha
-        };
+        let alpha = self.entropy_coefficient();
         let alpha_loss = if self.cfg.auto_entropy && train_actor {
             self.alpha_step(&logp_pi.detach())
         } else {
             0.0
         };
 
-        let target = tch::no_grad(|| {
-            let (a_next, logp_next) = self.actor.sample(&batch.next_obs, &noise.get(1));
-            let a_next = self.gated(&a_next, &batch.next_obs);
-            let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
-            let y = td_target(
-                &batch.rewards,
-                &batch.terminated,
-                &q_next,
-                &logp_next,
-                self.cfg.gamma,
-                alpha,
-            );
-            match self.target_ceiling(alpha) {
-                Some(ceiling) => y.clamp_max(ceiling),
-                None => y,
-            }
-        });
+        let target = self.soft_target(batch, &noise.get(1), alpha);
         let q = self
             .critic
             .forward(&batch.obs, &self.gated(&batch.actions, &batch.obs));
@@ -458,12 +403,7 @@ impl Sac {
             actor_loss = loss.double_value(&[]);
         }
 
-        polyak_update(
-            &[self.critic_target_flat.shallow_clone()],
-            &[self.critic_opt.flat_params()],
-            self.cfg.tau,
-        );
-        self.updates += 1;
+        self.finish_update();
         UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             actor_loss,
@@ -473,6 +413,57 @@ impl Sac {
             q_pi: q_pi_mean,
             prior_deviation,
         }
+    }
+
+    /// The policy noise of one update, `[2, batch, |A|]`: for the actions on s, then on s'.
+    fn policy_noise(&mut self, batch: i64) -> Tensor {
+        let a = self.act_dim;
+        self.noise_buf.resize((2 * batch * a) as usize, 0.0);
+        self.noise_rng.fill_normal(&mut self.noise_buf);
+        Tensor::from_slice(&self.noise_buf)
+            .view([2, batch, a])
+            .to_device(self.device)
+    }
+
+    /// The alpha an update uses: the tuned value before its own step, or the fixed one.
+    fn entropy_coefficient(&self) -> f64 {
+        if self.cfg.auto_entropy {
+            self.alpha()
+        } else {
+            self.cfg.initial_alpha
+        }
+    }
+
+    /// The critics' soft TD target `[batch, 1]` from the target critics and the actor's
+    /// sample on s' (with `noise_next`), capped at the ceiling when there is one.
+    fn soft_target(&self, batch: &Batch, noise_next: &Tensor, alpha: f64) -> Tensor {
+        tch::no_grad(|| {
+            let (a_next, logp_next) = self.actor.sample(&batch.next_obs, noise_next);
+            let a_next = self.gated(&a_next, &batch.next_obs);
+            let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
+            let y = td_target(
+                &batch.rewards,
+                &batch.terminated,
+                &q_next,
+                &logp_next,
+                self.cfg.gamma,
+                alpha,
+            );
+            match self.target_ceiling(alpha) {
+                Some(ceiling) => y.clamp_max(ceiling),
+                None => y,
+            }
+        })
+    }
+
+    /// The Polyak step of the target critics, and the update count.
+    fn finish_update(&mut self) {
+        polyak_update(
+            &[self.critic_target_flat.shallow_clone()],
+            &[self.critic_opt.flat_params()],
+            self.cfg.tau,
+        );
+        self.updates += 1;
     }
 
     /// `act` `[batch, |A|]` as the critics see it: the gated dimensions times the gate's
