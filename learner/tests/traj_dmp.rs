@@ -383,3 +383,109 @@ fn simulator_demonstrations_fit_to_the_reproduction_bar() {
         assert!(end.distance(&goal) < 1e-4);
     }
 }
+
+/// `omega_mode = "scale"` stretches the demonstration's own deviation from the spring path where
+/// it happens, late in the phase too, where `shift` has faded: the reading that lets A1's
+/// demonstrations lower A4's longer foot further behind the lip (docs/trajectory.md).
+#[test]
+fn scale_mode_stretches_the_late_deviation_where_shift_has_faded() {
+    use shared::config::OmegaMode;
+    let d = demo(5);
+    let dmp = fit(&d);
+    let goal = dmp.goal;
+    let vanilla = dmp.reproduce().unwrap();
+    let params = AdmpParams {
+        coupling: [0.0; 6],
+        omega: [0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+    };
+    let run = |mode: OmegaMode, p: &AdmpParams| {
+        let scales = AdmpScales {
+            omega_mode: mode,
+            ..AdmpScales::default()
+        };
+        let o =
+            learner::dmp::rollout_options(&dmp, dmp.start, goal, p, Variant::OmegaOnly, &scales);
+        dmp.rollout(&o).unwrap()
+    };
+    let zero = run(OmegaMode::Scale, &AdmpParams::default());
+    assert_eq!(zero.poses, vanilla.poses, "delta 0 is the demonstration");
+    let scaled = run(OmegaMode::Scale, &params);
+    let shifted = run(OmegaMode::Shift, &params);
+    // The position DMP is linear in its forcing term: against the spring alone (weights 0),
+    // scaling the weights scales the path's deviation by the same factor, at every sample.
+    let mut o = RolloutOptions::new(dmp.start, goal);
+    o.weight_scales = [0.0; 6];
+    let spring = dmp.rollout(&o).unwrap();
+    let factor = 0.5f64.exp();
+    let dx =
+        |r: &learner::dmp::Rollout, i: usize| r.poses[i].position.x - spring.poses[i].position.x;
+    for i in 0..vanilla.poses.len() {
+        assert!(
+            (dx(&scaled, i) - factor * dx(&vanilla, i)).abs() < 1e-9,
+            "sample {i}: {} vs {}",
+            dx(&scaled, i),
+            factor * dx(&vanilla, i)
+        );
+    }
+    // In the late half of the motion (DMP time 0.5 to 1; the samples run to 2) `shift`'s offset
+    // has faded with the phase, `scale`'s change has not.
+    let n = vanilla.poses.len();
+    let late = n / 4..n / 2;
+    let change = |r: &learner::dmp::Rollout| {
+        late.clone()
+            .map(|i| (r.poses[i].position.x - vanilla.poses[i].position.x).abs())
+            .fold(0.0, f64::max)
+    };
+    let demo_late = late
+        .clone()
+        .map(|i| dx(&vanilla, i).abs())
+        .fold(0.0, f64::max);
+    let (sc, sh) = (change(&scaled), change(&shifted));
+    println!(
+        "late x: demonstration's deviation from the spring {:.2} mm; change by scale {:.2} mm, by shift {:.2} mm",
+        demo_late * 1e3,
+        sc * 1e3,
+        sh * 1e3
+    );
+    assert!(
+        demo_late > 1e-3,
+        "the synthetic demonstration deviates late: {demo_late}"
+    );
+    assert!(sc > 0.5 * (factor - 1.0) * demo_late, "{sc}");
+    let shift_max = max_dev(&shifted.poses, &vanilla.poses);
+    assert!(
+        sh < 0.5 * shift_max,
+        "shift's change has faded by then: {sh} vs its largest {shift_max}"
+    );
+    for r in [&scaled, &shifted] {
+        let end = r.poses.last().unwrap();
+        assert!(end.distance(&goal) < 1e-4 && end.angle_to(&goal) < 0.1f64.to_radians());
+    }
+}
+
+#[test]
+fn profiles_written_before_omega_mode_load_as_shift() {
+    use shared::config::OmegaMode;
+    let demos = synthetic::l_insertion_set(2, 21, &Variation::default(), 125.0);
+    let cfg = shared::config::DmpConfig {
+        omega_mode: OmegaMode::Scale,
+        ..Default::default()
+    };
+    let profile = Profile {
+        admp: Admp::fit(&demos, &cfg).unwrap(),
+        sources: demos.iter().map(|d| d.source.clone()).collect(),
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("profile.json");
+    profile.save(&path).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("\"omega_mode\": \"scale\""), "{text:.300}");
+    assert_eq!(
+        Profile::load(&path).unwrap().admp.scales.omega_mode,
+        OmegaMode::Scale
+    );
+    let old = text.replacen("\"omega_mode\": \"scale\",", "", 1);
+    assert_ne!(old, text);
+    let back = Profile::parse(&old, "old.json").unwrap();
+    assert_eq!(back.admp.scales.omega_mode, OmegaMode::Shift);
+}

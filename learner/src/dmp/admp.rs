@@ -18,7 +18,7 @@
 
 use super::{CartesianDmp, DmpError, Rollout, RolloutOptions};
 use shared::Pose;
-use shared::config::{DmpConfig, Method};
+use shared::config::{DmpConfig, Method, OmegaMode};
 
 /// Which ADMP components are active (the ablation of section 5.4.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -123,8 +123,10 @@ impl AdmpParams {
 pub struct AdmpScales {
     /// m / DMP-time^2 (x3), rad / DMP-time^2 (x3).
     pub coupling_scale: [f64; 6],
-    /// Multiples of each DoF's weight spread.
+    /// `Shift`: multiples of each DoF's weight spread; `Scale`: the natural log of the largest
+    /// weight factor.
     pub omega_scale: [f64; 6],
+    pub omega_mode: OmegaMode,
 }
 
 impl From<&DmpConfig> for AdmpScales {
@@ -132,6 +134,7 @@ impl From<&DmpConfig> for AdmpScales {
         Self {
             coupling_scale: c.coupling_scale,
             omega_scale: c.omega_scale,
+            omega_mode: c.omega_mode,
         }
     }
 }
@@ -152,10 +155,18 @@ pub fn rollout_options(
     scales: &AdmpScales,
 ) -> RolloutOptions {
     let p = params.masked(variant);
-    let spread = dmp.weight_spread();
     let mut o = RolloutOptions::new(start, goal);
     o.coupling = std::array::from_fn(|d| scales.coupling_scale[d] * p.coupling[d]);
-    o.weight_offsets = std::array::from_fn(|d| p.omega[d] * scales.omega_scale[d] * spread[d]);
+    match scales.omega_mode {
+        OmegaMode::Shift => {
+            let spread = dmp.weight_spread();
+            o.weight_offsets =
+                std::array::from_fn(|d| p.omega[d] * scales.omega_scale[d] * spread[d]);
+        }
+        OmegaMode::Scale => {
+            o.weight_scales = std::array::from_fn(|d| (p.omega[d] * scales.omega_scale[d]).exp());
+        }
+    }
     o
 }
 

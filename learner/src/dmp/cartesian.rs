@@ -129,6 +129,8 @@ pub struct RolloutOptions {
     pub coupling: [f64; 6],
     /// Added to every forcing weight of a DoF (m or rad); shifts `f_d(s)` by `offset_d s`.
     pub weight_offsets: [f64; 6],
+    /// Multiplies every forcing weight of a DoF (before the offset is added); scales `f_d(s)`.
+    pub weight_scales: [f64; 6],
 }
 
 impl RolloutOptions {
@@ -143,6 +145,7 @@ impl RolloutOptions {
             horizon: 2.0,
             coupling: [0.0; 6],
             weight_offsets: [0.0; 6],
+            weight_scales: [1.0; 6],
         }
     }
 }
@@ -410,9 +413,13 @@ impl CartesianDmp {
         if o.coupling
             .iter()
             .chain(&o.weight_offsets)
+            .chain(&o.weight_scales)
             .any(|v| !v.is_finite())
         {
-            return bad("coupling/weight_offsets", "must be finite".into());
+            return bad(
+                "coupling/weight_offsets/weight_scales",
+                "must be finite".into(),
+            );
         }
         let t_end = o.horizon * o.tau;
         // Samples at k dt (k = 0, 1, ...) up to the first one at or past the horizon, so that
@@ -519,7 +526,8 @@ impl<'a> System<'a> {
                 .map(|(w, r)| w * r)
                 .sum();
             // sum_i r_i = s, so adding an offset to every weight adds offset * s to f.
-            k * (f + self.o.weight_offsets[d] * s) + self.o.coupling[d] * s
+            k * (self.o.weight_scales[d] * f + self.o.weight_offsets[d] * s)
+                + self.o.coupling[d] * s
         });
         Drive { s, push }
     }

@@ -3,16 +3,18 @@
 //! ```json
 //! { "format": "adaptive-insertion/dmp-profile", "version": 1,
 //!   "stiffness": 1050.0, "alpha_s": 4.0, "basis_functions": 50, "resample_len": 200,
-//!   "coupling_scale": [..6], "omega_scale": [..6],
+//!   "coupling_scale": [..6], "omega_mode": "scale", "omega_scale": [..6],
 //!   "dmps": [ { "source": "demo1.csv", "duration": 6.2,
 //!               "start": [x,y,z,qx,qy,qz,qw], "goal": [..7], "weights": [[..N] x 6] } ] }
 //! ```
+//! `omega_mode` may be absent: profiles written before it existed used `shift`.
 //! Loading validates every field; errors name the file, the line and column of a syntax error,
 //! or the field path (`dmps[1].weights[3][7]`) of a bad value.
 
 use super::{Admp, AdmpScales, CartesianDmp};
 use serde::{Deserialize, Serialize};
 use shared::Pose;
+use shared::config::OmegaMode;
 use std::path::Path;
 
 pub const FORMAT: &str = "adaptive-insertion/dmp-profile";
@@ -28,8 +30,14 @@ struct ProfileFile {
     basis_functions: usize,
     resample_len: usize,
     coupling_scale: [f64; 6],
+    #[serde(default = "shift_before_modes")]
+    omega_mode: OmegaMode,
     omega_scale: [f64; 6],
     dmps: Vec<DmpFile>,
+}
+
+fn shift_before_modes() -> OmegaMode {
+    OmegaMode::Shift
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -71,6 +79,7 @@ impl Profile {
             basis_functions: first.map_or(0, |d| d.basis_functions()),
             resample_len: first.map_or(0, |d| d.resample_len),
             coupling_scale: self.admp.scales.coupling_scale,
+            omega_mode: self.admp.scales.omega_mode,
             omega_scale: self.admp.scales.omega_scale,
             dmps: self
                 .admp
@@ -226,6 +235,7 @@ impl Profile {
                 AdmpScales {
                     coupling_scale: f.coupling_scale,
                     omega_scale: f.omega_scale,
+                    omega_mode: f.omega_mode,
                 },
             ),
             sources,

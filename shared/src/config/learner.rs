@@ -298,8 +298,29 @@ pub struct DmpConfig {
     pub ridge: f64,
     /// Coupling term scale: C_t = coupling_scale * C * s, per DoF (m/s^2 x3, rad/s^2 x3).
     pub coupling_scale: [f64; 6],
-    /// Weight perturbation scale: delta_w = omega * omega_scale * std(w), per DoF.
+    /// How delta-omega changes a DoF's forcing weights (see [`OmegaMode`]).
+    pub omega_mode: OmegaMode,
+    /// Weight perturbation scale per DoF: with `shift`, delta_w = omega * omega_scale * std(w);
+    /// with `scale`, w is multiplied by exp(omega * omega_scale).
     pub omega_scale: [f64; 6],
+}
+
+/// How the 6 delta-omega dimensions of the action perturb the forcing weights. The paper adds
+/// noise to the weights (section 4.3.1, Figure 4) without saying how a learned value maps to
+/// them; both readings below are ours (DESIGN.md, "ADMP and HGCIL").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum OmegaMode {
+    /// Every weight of DoF d moves by the same amount, delta_d omega_scale_d std(w_d): the
+    /// forcing term shifts by that times the phase, a deflection largest at the start that fades
+    /// before the end of the motion.
+    #[default]
+    Shift,
+    /// Every weight of DoF d is multiplied by exp(delta_d omega_scale_d) (with omega_scale 1, a
+    /// factor from 1/e to e, 1 at delta 0): the demonstration's own
+    /// deviation from the spring path is stretched or shrunk wherever it happens, also in the
+    /// late phase where an L insertion lowers the part behind the lip and slides it in.
+    Scale,
 }
 
 /// HGCIL skill policy (section 4.3.2).
@@ -438,6 +459,7 @@ impl Default for DmpConfig {
             resample_len: 200,
             ridge: 1e-6,
             coupling_scale: [0.5, 0.5, 0.5, 2.0, 2.0, 2.0],
+            omega_mode: OmegaMode::default(),
             omega_scale: [1.0; 6],
         }
     }
