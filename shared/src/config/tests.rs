@@ -88,6 +88,12 @@ fn shipped_configs_parse() {
     // learner.toml documents the built-in defaults: it must not drift from them.
     let learner = load::<LearnerConfig>(root.join("learner.toml")).unwrap();
     assert_eq!(learner, LearnerConfig::default());
+    // learner-scale.toml (A4, USB, plug) differs from the defaults in exactly what it documents.
+    let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
+    let mut expected = LearnerConfig::default();
+    expected.dmp.omega_mode = OmegaMode::Scale;
+    expected.modular.kappa = 10;
+    assert_eq!(scale, expected);
 }
 
 #[test]
