@@ -7,12 +7,17 @@
 //!   in eq. 5): a bounded acceleration that deflects the path by about
 //!   `coupling_scale_d C_d s / K` (sub-millimetre with the defaults) where the phase is high and
 //!   fades out towards the goal: local exploration along the demonstrated path;
-//! - a forcing-weight change `w_d + delta_d omega_scale_d sigma_d`, with `sigma_d` the standard
-//!   deviation of the DoF's fitted weights: it shifts `f_d(s)` by `delta_d omega_scale_d
-//!   sigma_d s`, a deflection of the order of the demonstration's own deviation from the straight
-//!   line (centimetres for an L insertion): a global change of shape.
+//! - a forcing-weight change, read one of two ways (`DmpConfig::omega_mode`):
+//!   - `shift` (default): `w_d + delta_d omega_scale_d sigma_d`, with `sigma_d` the standard
+//!     deviation of the DoF's fitted weights. It shifts `f_d(s)` by `delta_d omega_scale_d
+//!     sigma_d s`, a deflection of the order of the demonstration's own deviation from the
+//!     straight line (centimetres for an L insertion) that is largest at the start and fades;
+//!   - `scale`: `w_d exp(delta_d omega_scale_d)`. It multiplies the demonstration's deviation
+//!     from the spring path by that factor wherever it happens, also late in the phase, where an
+//!     L insertion holds the part behind the lip (A4, USB and plug need it; docs/trajectory.md).
 //!
-//! Both fade with the phase, so every variant still reaches the goal. One DMP is fitted per
+//! The coupling term and `shift` fade with the phase, and `scale` changes a forcing term that
+//! fades with it, so every variant still reaches the goal. One DMP is fitted per
 //! demonstration of the base profile; the adapted profile is the set of their rollouts from the
 //! episode's start to the new task's goal with the same parameters.
 
