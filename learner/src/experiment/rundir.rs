@@ -51,6 +51,20 @@ fn without_budget(cfg: &LearnerConfig) -> LearnerConfig {
     }
 }
 
+/// The run's config as `learner train` resolves it (its SAC settings filled from
+/// `[exploration]`), without the budget. A directory made by `learner train` directly holds the
+/// resolved `config.toml`, the plan holds the config before resolution; resolving is idempotent,
+/// so both sides are resolved before they are compared. A config that does not resolve is
+/// compared as it is (and then differs from a valid plan).
+fn comparable(cfg: &LearnerConfig) -> LearnerConfig {
+    let mut cfg = without_budget(cfg);
+    let dim = crate::insertion::build::action_dim(cfg.method);
+    if let Ok(sac) = crate::insertion::build::resolve_sac_config_for_dim(&cfg, dim) {
+        cfg.sac = sac;
+    }
+    cfg
+}
+
 /// Inspects `dir` for the planned run `run`. The directory's run is compared with the plan by
 /// the config the experiment gave `learner train` (`run-config.toml`), or, in a directory made
 /// otherwise, by train's resolved `config.toml`.
@@ -63,7 +77,7 @@ pub fn inspect(dir: &Path, run: &PlannedRun) -> RunState {
     };
     if config_path.exists() {
         match shared::config::load::<LearnerConfig>(&config_path) {
-            Ok(cfg) if without_budget(&cfg) != without_budget(&run.config) => {
+            Ok(cfg) if comparable(&cfg) != comparable(&run.config) => {
                 return RunState::Conflict(format!(
                     "{} holds a run with a different config than the spec plans for `{}`; \
                      move it away or use another --out",
@@ -228,6 +242,53 @@ mod tests {
             ..last.clone()
         };
         assert!(!eval_at(30_000, false).matches(30_000, None, &fewer));
+    }
+
+    fn planned(config: LearnerConfig) -> PlannedRun {
+        PlannedRun {
+            name: "l-a4-admp-s0".to_owned(),
+            group: super::super::spec::GroupKey {
+                task: config.task.clone(),
+                method: "admp".to_owned(),
+                variant: None,
+            },
+            seed: config.seed,
+            config,
+        }
+    }
+
+    /// A run made by `learner train --config` (as the README's commands do) is recognised as
+    /// the plan's run, although its `config.toml` holds the SAC settings that `[exploration]`
+    /// filled in, and a run with another setting is still a conflict.
+    #[test]
+    fn a_run_trained_directly_matches_its_plan_by_the_resolved_config() {
+        let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/learner.toml");
+        let mut plan: LearnerConfig = shared::config::load(shipped).unwrap();
+        plan.task = "l-a4".to_owned();
+        plan.method = shared::config::Method::Admp;
+        plan.total_steps = 55_000;
+        let run = planned(plan.clone());
+
+        let mut trained = plan.clone();
+        trained.sac = crate::insertion::build::resolve_sac_config_for_dim(
+            &plan,
+            crate::insertion::build::action_dim(plan.method),
+        )
+        .unwrap();
+        assert_ne!(trained.sac, plan.sac, "the shipped config must resolve to other SAC values");
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("config.toml"), toml::to_string(&trained).unwrap()).unwrap();
+        std::fs::write(
+            dir.path().join("summary.json"),
+            r#"{"steps": 55000, "interrupted": false}"#,
+        )
+        .unwrap();
+        assert_eq!(inspect(dir.path(), &run), RunState::Finished { steps: 55_000 });
+
+        let mut other = trained.clone();
+        other.modular.kappa += 7;
+        std::fs::write(dir.path().join("config.toml"), toml::to_string(&other).unwrap()).unwrap();
+        assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
     }
 
     #[test]

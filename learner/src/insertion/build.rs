@@ -115,8 +115,26 @@ pub fn resolve_sac_config(
     cfg: &LearnerConfig,
     env: &dyn Environment,
 ) -> anyhow::Result<shared::config::SacConfig> {
+    resolve_sac_config_for_dim(cfg, env.action_spec().dim())
+}
+
+/// The action dimension of `method`'s insertion environment: the controller's, plus the DMP
+/// parameters for the ADMP variants that learn them (the vanilla DMP learns none). It is what
+/// [`resolve_sac_config`] reads off a built environment, for callers that must resolve a
+/// config without building one (`learner experiment` comparing a run directory with its plan).
+pub fn action_dim(method: Method) -> usize {
+    match Variant::from_method(method) {
+        Some(Variant::Vanilla) | None => CONTROLLER_ACTION_DIM,
+        Some(_) => CONTROLLER_ACTION_DIM + crate::insertion::subgoal::DMP_PARAMS,
+    }
+}
+
+/// [`resolve_sac_config`] for an environment whose action has `dim` components.
+pub fn resolve_sac_config_for_dim(
+    cfg: &LearnerConfig,
+    dim: usize,
+) -> anyhow::Result<shared::config::SacConfig> {
     let mut sac = cfg.sac.clone();
-    let dim = env.action_spec().dim();
     if cfg.exploration.from_nominal {
         if sac.initial_action.is_empty() {
             sac.initial_action = nominal_action(dim, &cfg.exploration.nominal_selection);
