@@ -211,6 +211,7 @@ fn restore_keeps_the_configured_kappa() {
         let mut m = ModularLearning::new(&ModularConfig {
             kappa,
             end_to_end: false,
+            recall: 0,
         });
         m.end_episode(true, &params);
         m.end_episode(false, &params);
@@ -220,6 +221,7 @@ fn restore_keeps_the_configured_kappa() {
     let mut env = with(ModularLearning::new(&ModularConfig {
         kappa: 5,
         end_to_end: false,
+        recall: 0,
     }));
     env.restore(&snap).unwrap();
     assert_eq!(env.modular(), &driven(5));

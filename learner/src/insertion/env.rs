@@ -383,7 +383,7 @@ impl InsertionCore {
             .cloned()
             .ok_or_else(|| bad("`modular` missing".into()))?;
         let mine = serde_json::to_value(&self.modular).map_err(|e| bad(e.to_string()))?;
-        for setting in ["kappa", "end_to_end"] {
+        for setting in ["kappa", "end_to_end", "recall"] {
             if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
                 m.insert(setting.to_owned(), v.clone());
             }

@@ -15,12 +15,28 @@ pub const DMP_PARAMS: usize = 12;
 pub struct ModularLearning {
     kappa: u32,
     end_to_end: bool,
+    /// Free failed episodes after a release before the best vector is frozen again (0: never).
+    #[serde(default)]
+    recall: u32,
     /// Algorithm 1's flag: `Some(params)` while the DMP parameters are frozen.
     frozen: Option<[f64; DMP_PARAMS]>,
     /// Algorithm 1's counter of consecutive failures while frozen.
     failures: u32,
     /// How often the parameters were released, for logging.
     releases: u32,
+    /// Successes of the frozen vector since it was frozen (with those it had before, for a
+    /// recalled vector).
+    #[serde(default)]
+    frozen_successes: u32,
+    /// The released vector with the most successes while frozen, and that count.
+    #[serde(default)]
+    best: Option<([f64; DMP_PARAMS], u32)>,
+    /// Consecutive failures with free parameters since the last release or recall.
+    #[serde(default)]
+    free_failures: u32,
+    /// How often the best vector was frozen again.
+    #[serde(default)]
+    recalls: u32,
 }
 
 impl ModularLearning {
@@ -28,9 +44,14 @@ impl ModularLearning {
         Self {
             kappa: config.kappa.max(1),
             end_to_end: config.end_to_end,
+            recall: config.recall,
             frozen: None,
             failures: 0,
             releases: 0,
+            frozen_successes: 0,
+            best: None,
+            free_failures: 0,
+            recalls: 0,
         }
     }
 
@@ -47,25 +68,51 @@ impl ModularLearning {
         self.releases
     }
 
+    pub fn recalls(&self) -> u32 {
+        self.recalls
+    }
+
     /// The DMP parameters an episode uses: the frozen ones if the flag is set, else the agent's.
     pub fn episode_params(&self, proposed: &[f64; DMP_PARAMS]) -> [f64; DMP_PARAMS] {
         self.frozen.unwrap_or(*proposed)
     }
 
-    /// Algorithm 1, lines 14-23, at the end of an episode that used `params`.
+    /// Algorithm 1, lines 14-23, at the end of an episode that used `params`; with `recall`
+    /// set, a run whose free proposals keep failing after a release gets its best vector back.
     pub fn end_episode(&mut self, success: bool, params: &[f64; DMP_PARAMS]) {
         if self.end_to_end {
             return;
         }
         if success {
+            if self.frozen.is_some() {
+                self.frozen_successes += 1;
+            } else {
+                self.frozen_successes = 1;
+            }
             self.frozen = Some(*params);
             self.failures = 0;
-        } else if self.frozen.is_some() {
+            self.free_failures = 0;
+        } else if let Some(vector) = self.frozen {
             self.failures += 1;
             if self.failures >= self.kappa {
+                if self.best.is_none_or(|(_, n)| self.frozen_successes >= n) {
+                    self.best = Some((vector, self.frozen_successes));
+                }
                 self.frozen = None;
                 self.failures = 0;
+                self.free_failures = 0;
                 self.releases += 1;
+            }
+        } else if self.recall > 0 {
+            self.free_failures += 1;
+            if let Some((vector, successes)) = self.best
+                && self.free_failures >= self.recall
+            {
+                self.frozen = Some(vector);
+                self.frozen_successes = successes;
+                self.failures = 0;
+                self.free_failures = 0;
+                self.recalls += 1;
             }
         }
     }
@@ -76,7 +123,11 @@ mod tests {
     use super::*;
 
     fn config(kappa: u32, end_to_end: bool) -> ModularConfig {
-        ModularConfig { end_to_end, kappa }
+        ModularConfig {
+            end_to_end,
+            kappa,
+            recall: 0,
+        }
     }
 
     #[test]
@@ -106,6 +157,64 @@ mod tests {
         assert!(!m.is_frozen());
         assert_eq!(m.releases(), 1);
         assert_eq!(m.episode_params(&b), b);
+    }
+
+    #[test]
+    fn recall_refreezes_the_vector_with_the_most_successes() {
+        let mut m = ModularLearning::new(&ModularConfig {
+            end_to_end: false,
+            kappa: 2,
+            recall: 3,
+        });
+        let good = [0.4; DMP_PARAMS];
+        let lucky = [-0.6; DMP_PARAMS];
+        let proposal = [0.9; DMP_PARAMS];
+        // `good` inserts three times, then fails twice and is released.
+        for _ in 0..3 {
+            m.end_episode(true, &good);
+        }
+        m.end_episode(false, &good);
+        m.end_episode(false, &good);
+        assert!(!m.is_frozen());
+        // `lucky` inserts once and is released: it does not replace `good` as the best.
+        m.end_episode(true, &lucky);
+        m.end_episode(false, &lucky);
+        m.end_episode(false, &lucky);
+        assert_eq!(m.releases(), 2);
+        // Two free failures are not yet `recall` of them.
+        m.end_episode(false, &proposal);
+        m.end_episode(false, &proposal);
+        assert!(!m.is_frozen());
+        m.end_episode(false, &proposal);
+        assert!(m.is_frozen());
+        assert_eq!(m.recalls(), 1);
+        assert_eq!(m.episode_params(&proposal), good);
+        // The recalled vector keeps its count: one more success makes four, so a vector with
+        // three successes found later does not replace it.
+        m.end_episode(true, &good);
+        m.end_episode(false, &good);
+        m.end_episode(false, &good);
+        for _ in 0..3 {
+            m.end_episode(true, &lucky);
+        }
+        m.end_episode(false, &lucky);
+        m.end_episode(false, &lucky);
+        for _ in 0..3 {
+            m.end_episode(false, &proposal);
+        }
+        assert_eq!(m.episode_params(&proposal), good);
+    }
+
+    #[test]
+    fn without_recall_a_released_run_stays_free() {
+        let mut m = ModularLearning::new(&config(1, false));
+        m.end_episode(true, &[0.4; DMP_PARAMS]);
+        m.end_episode(false, &[0.4; DMP_PARAMS]);
+        for _ in 0..100 {
+            m.end_episode(false, &[0.9; DMP_PARAMS]);
+        }
+        assert!(!m.is_frozen());
+        assert_eq!(m.recalls(), 0);
     }
 
     #[test]

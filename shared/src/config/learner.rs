@@ -392,6 +392,12 @@ pub struct ModularConfig {
     /// because a vector that succeeded once may insert only a third of the starts, and with
     /// kappa 10 such a vector stayed frozen for hundreds of episodes (docs/learning.md).
     pub kappa: u32,
+    /// After a release, the number of consecutive failed episodes with free DMP parameters
+    /// after which the vector with the most successes while frozen is frozen again (0: never,
+    /// Algorithm 1 as the paper has it). Not in the paper: the runs that lose a task do so
+    /// after a release, when none of the actor's new proposals inserts (docs/learning.md,
+    /// "Recall").
+    pub recall: u32,
 }
 
 impl Default for LearnerConfig {
@@ -523,6 +529,7 @@ impl Default for ModularConfig {
         Self {
             end_to_end: false,
             kappa: 3,
+            recall: 0,
         }
     }
 }
