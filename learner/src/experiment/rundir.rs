@@ -275,19 +275,33 @@ mod tests {
             crate::insertion::build::action_dim(plan.method),
         )
         .unwrap();
-        assert_ne!(trained.sac, plan.sac, "the shipped config must resolve to other SAC values");
+        assert_ne!(
+            trained.sac, plan.sac,
+            "the shipped config must resolve to other SAC values"
+        );
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("config.toml"), toml::to_string(&trained).unwrap()).unwrap();
+        std::fs::write(
+            dir.path().join("config.toml"),
+            toml::to_string(&trained).unwrap(),
+        )
+        .unwrap();
         std::fs::write(
             dir.path().join("summary.json"),
             r#"{"steps": 55000, "interrupted": false}"#,
         )
         .unwrap();
-        assert_eq!(inspect(dir.path(), &run), RunState::Finished { steps: 55_000 });
+        assert_eq!(
+            inspect(dir.path(), &run),
+            RunState::Finished { steps: 55_000 }
+        );
 
         let mut other = trained.clone();
         other.modular.kappa += 7;
-        std::fs::write(dir.path().join("config.toml"), toml::to_string(&other).unwrap()).unwrap();
+        std::fs::write(
+            dir.path().join("config.toml"),
+            toml::to_string(&other).unwrap(),
+        )
+        .unwrap();
         assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
     }
 
