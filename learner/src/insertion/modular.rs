@@ -5,11 +5,22 @@
 //! are frozen (flag = 1) at the values that succeeded and only the 14 controller dimensions keep
 //! learning; after `kappa` consecutive failures with frozen values they are released again
 //! (flag = 0). The end-to-end variant of the ablation (section 5.4.3) never freezes them.
+//!
+//! `recall` (not in the paper, off by default) brings back the released vector with the most
+//! successes when the actor's free proposals keep failing after a release (docs/learning.md,
+//! "Recall").
 
 use shared::config::ModularConfig;
 
 /// Number of DMP dimensions of the action.
 pub const DMP_PARAMS: usize = 12;
+
+/// Successes while frozen that make a released vector one `recall` may bring back. A vector
+/// that inserted once and was released at once (the lucky draws before SAC has learned
+/// anything) is not worth returning to: recalled, it cut the actor's search after every release
+/// to `recall` episodes. Five successes before kappa = 3 failures in a row means the vector
+/// inserted about half of the starts or more.
+pub const RECALL_MIN_SUCCESSES: u32 = 5;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ModularLearning {
@@ -95,7 +106,9 @@ impl ModularLearning {
         } else if let Some(vector) = self.frozen {
             self.failures += 1;
             if self.failures >= self.kappa {
-                if self.best.is_none_or(|(_, n)| self.frozen_successes >= n) {
+                if self.frozen_successes >= RECALL_MIN_SUCCESSES
+                    && self.best.is_none_or(|(_, n)| self.frozen_successes >= n)
+                {
                     self.best = Some((vector, self.frozen_successes));
                 }
                 self.frozen = None;
@@ -169,14 +182,14 @@ mod tests {
         let good = [0.4; DMP_PARAMS];
         let lucky = [-0.6; DMP_PARAMS];
         let proposal = [0.9; DMP_PARAMS];
-        // `good` inserts three times, then fails twice and is released.
-        for _ in 0..3 {
+        // `good` inserts five times, then fails twice and is released.
+        for _ in 0..RECALL_MIN_SUCCESSES {
             m.end_episode(true, &good);
         }
         m.end_episode(false, &good);
         m.end_episode(false, &good);
         assert!(!m.is_frozen());
-        // `lucky` inserts once and is released: it does not replace `good` as the best.
+        // `lucky` inserts once and is released: too few successes to replace `good`.
         m.end_episode(true, &lucky);
         m.end_episode(false, &lucky);
         m.end_episode(false, &lucky);
@@ -189,12 +202,12 @@ mod tests {
         assert!(m.is_frozen());
         assert_eq!(m.recalls(), 1);
         assert_eq!(m.episode_params(&proposal), good);
-        // The recalled vector keeps its count: one more success makes four, so a vector with
-        // three successes found later does not replace it.
+        // The recalled vector keeps its count: one more success makes six, so a vector with
+        // five successes found later does not replace it.
         m.end_episode(true, &good);
         m.end_episode(false, &good);
         m.end_episode(false, &good);
-        for _ in 0..3 {
+        for _ in 0..RECALL_MIN_SUCCESSES {
             m.end_episode(true, &lucky);
         }
         m.end_episode(false, &lucky);
@@ -206,9 +219,29 @@ mod tests {
     }
 
     #[test]
+    fn a_vector_with_few_successes_is_not_recalled() {
+        let mut m = ModularLearning::new(&ModularConfig {
+            end_to_end: false,
+            kappa: 1,
+            recall: 2,
+        });
+        for _ in 0..RECALL_MIN_SUCCESSES - 1 {
+            m.end_episode(true, &[0.4; DMP_PARAMS]);
+        }
+        m.end_episode(false, &[0.4; DMP_PARAMS]);
+        for _ in 0..10 {
+            m.end_episode(false, &[0.9; DMP_PARAMS]);
+        }
+        assert!(!m.is_frozen());
+        assert_eq!(m.recalls(), 0);
+    }
+
+    #[test]
     fn without_recall_a_released_run_stays_free() {
         let mut m = ModularLearning::new(&config(1, false));
-        m.end_episode(true, &[0.4; DMP_PARAMS]);
+        for _ in 0..2 * RECALL_MIN_SUCCESSES {
+            m.end_episode(true, &[0.4; DMP_PARAMS]);
+        }
         m.end_episode(false, &[0.4; DMP_PARAMS]);
         for _ in 0..100 {
             m.end_episode(false, &[0.9; DMP_PARAMS]);
