@@ -93,6 +93,7 @@ fn shipped_configs_parse() {
     let mut expected = LearnerConfig::default();
     expected.dmp.omega_mode = OmegaMode::Scale;
     expected.modular.kappa = 10;
+    expected.modular.recall = 5;
     assert_eq!(scale, expected);
 }
 
