@@ -65,6 +65,12 @@ impl Variant {
         }
     }
 
+    /// Whether SAC's action carries DMP parameters for this variant (the vanilla DMP has none
+    /// to learn), which decides the insertion environment's action dimension.
+    pub fn learns_dmp_params(self) -> bool {
+        self != Variant::Vanilla
+    }
+
     fn uses_coupling(self) -> bool {
         matches!(self, Variant::Both | Variant::CouplingOnly)
     }

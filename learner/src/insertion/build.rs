@@ -123,9 +123,10 @@ pub fn resolve_sac_config(
 /// [`resolve_sac_config`] reads off a built environment, for callers that must resolve a
 /// config without building one (`learner experiment` comparing a run directory with its plan).
 pub fn action_dim(method: Method) -> usize {
-    match Variant::from_method(method) {
-        Some(Variant::Vanilla) | None => CONTROLLER_ACTION_DIM,
-        Some(_) => CONTROLLER_ACTION_DIM + crate::insertion::subgoal::DMP_PARAMS,
+    if Variant::from_method(method).is_some_and(Variant::learns_dmp_params) {
+        CONTROLLER_ACTION_DIM + crate::insertion::subgoal::DMP_PARAMS
+    } else {
+        CONTROLLER_ACTION_DIM
     }
 }
 

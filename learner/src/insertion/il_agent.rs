@@ -132,7 +132,7 @@ impl SubgoalPolicy for AdmpAgent {
     }
 
     fn uses_dmp_params(&self) -> bool {
-        self.variant != Variant::Vanilla
+        self.variant.learns_dmp_params()
     }
 
     fn begin_episode(

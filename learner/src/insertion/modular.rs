@@ -218,34 +218,34 @@ mod tests {
         assert_eq!(m.episode_params(&proposal), good);
     }
 
-    #[test]
-    fn a_vector_with_few_successes_is_not_recalled() {
+    /// A run with `recall` (kappa 1) whose vector inserted `successes` times, was released by
+    /// one failure, and then failed `free_failures` free episodes.
+    fn released_then_failing(recall: u32, successes: u32, free_failures: u32) -> ModularLearning {
         let mut m = ModularLearning::new(&ModularConfig {
             end_to_end: false,
             kappa: 1,
-            recall: 2,
+            recall,
         });
-        for _ in 0..RECALL_MIN_SUCCESSES - 1 {
+        for _ in 0..successes {
             m.end_episode(true, &[0.4; DMP_PARAMS]);
         }
         m.end_episode(false, &[0.4; DMP_PARAMS]);
-        for _ in 0..10 {
+        for _ in 0..free_failures {
             m.end_episode(false, &[0.9; DMP_PARAMS]);
         }
+        m
+    }
+
+    #[test]
+    fn a_vector_with_few_successes_is_not_recalled() {
+        let m = released_then_failing(2, RECALL_MIN_SUCCESSES - 1, 10);
         assert!(!m.is_frozen());
         assert_eq!(m.recalls(), 0);
     }
 
     #[test]
     fn without_recall_a_released_run_stays_free() {
-        let mut m = ModularLearning::new(&config(1, false));
-        for _ in 0..2 * RECALL_MIN_SUCCESSES {
-            m.end_episode(true, &[0.4; DMP_PARAMS]);
-        }
-        m.end_episode(false, &[0.4; DMP_PARAMS]);
-        for _ in 0..100 {
-            m.end_episode(false, &[0.9; DMP_PARAMS]);
-        }
+        let m = released_then_failing(0, 2 * RECALL_MIN_SUCCESSES, 100);
         assert!(!m.is_frozen());
         assert_eq!(m.recalls(), 0);
     }
