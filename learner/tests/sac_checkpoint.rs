@@ -215,3 +215,50 @@ fn mismatched_config_names_the_differing_fields() {
         .load_checkpoint(&ck)
         .unwrap();
 }
+
+/// The marks that end n-step returns survive a checkpoint, and a checkpoint written before they
+/// were stored gets them back from the observations' continuity.
+#[test]
+fn episode_ends_round_trip_and_are_inferred_for_older_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SacConfig {
+        n_step: 3,
+        ..tiny()
+    };
+    let mut a = Trainer::new(Pendulum::new(5), &cfg, 5);
+    // Pendulum truncates at 200 steps: transitions 199 and 399 end episodes; the 250 stored
+    // ones are 200..450, so stored index 199 is the end of the second episode.
+    run(&mut a, 450);
+    let ends = |tr: &Trainer<Pendulum>| {
+        (0..tr.buffer.len())
+            .filter(|&i| tr.buffer.ends_episode(i))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(ends(&a), [199]);
+    let ck = a.save_checkpoint(dir.path(), 2).unwrap();
+    let mut b = Trainer::new(Pendulum::new(9), &cfg, 9);
+    b.load_checkpoint(&ck).unwrap();
+    assert_eq!(ends(&b), [199]);
+
+    // The same checkpoint as an older build wrote it: no episode_end tensor.
+    let replay = ck.join("replay.safetensors");
+    let kept: Vec<(String, Tensor)> = Tensor::read_safetensors(&replay)
+        .unwrap()
+        .into_iter()
+        .filter(|(name, _)| name != "episode_end")
+        .collect();
+    Tensor::write_safetensors(&kept, &replay).unwrap();
+    let meta_path = ck.join("meta.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+    let hash = format!(
+        "{:016x}",
+        checkpoint::fnv1a(&std::fs::read(&replay).unwrap())
+    );
+    meta["files"]["replay.safetensors"] = serde_json::Value::String(hash);
+    std::fs::write(&meta_path, meta.to_string()).unwrap();
+    let mut c = Trainer::new(Pendulum::new(9), &cfg, 9);
+    c.load_checkpoint(&ck).unwrap();
+    assert_eq!(ends(&c), [199]);
+    assert_eq!(buffer_rows(&b), buffer_rows(&c));
+}

@@ -4,8 +4,10 @@
 //! next observations, terminal flags), allocated once. A batch is gathered into reusable
 //! staging vectors and handed to libtorch with one copy per field (`Tensor::from_slice`).
 //!
-//! Only `terminated` is stored: a time-limit truncation is not a terminal state, so its
+//! `terminated` says whether the next state is terminal: a time-limit truncation is not, so its
 //! transition bootstraps like any other (Stable-Baselines3's `handle_timeout_termination`).
+//! `episode_end` marks the last transition of every episode, terminal or truncated, so that an
+//! n-step return stops there rather than summing the next episode's rewards.
 
 use super::rng::Stream;
 use tch::{Device, Tensor};
@@ -19,6 +21,9 @@ pub struct Batch {
     pub next_obs: Tensor,
     /// 1.0 where the next state is terminal, 0.0 otherwise (also after a truncation).
     pub terminated: Tensor,
+    /// gamma^k of each row's bootstrap, k the rewards summed into `rewards` (n-step returns);
+    /// `None` for one-step rows, whose discount is gamma.
+    pub discount: Option<Tensor>,
 }
 
 #[derive(Debug)]
@@ -31,6 +36,11 @@ pub struct ReplayBuffer {
     pub(crate) rewards: Vec<f32>,
     pub(crate) next_obs: Vec<f32>,
     pub(crate) terminated: Vec<f32>,
+    /// 1.0 on the last transition of an episode (terminal or truncated).
+    pub(crate) episode_end: Vec<f32>,
+    /// Rewards per sampled return (1: one-step transitions) and their discount.
+    n_step: usize,
+    gamma: f64,
     /// Stored transitions (<= capacity).
     pub(crate) len: usize,
     /// Slot the next push writes.
@@ -45,6 +55,7 @@ struct Staging {
     rewards: Vec<f32>,
     next_obs: Vec<f32>,
     terminated: Vec<f32>,
+    discount: Vec<f32>,
 }
 
 impl ReplayBuffer {
@@ -60,10 +71,25 @@ impl ReplayBuffer {
             rewards: vec![0.0; capacity],
             next_obs: vec![0.0; capacity * obs_dim],
             terminated: vec![0.0; capacity],
+            episode_end: vec![0.0; capacity],
+            n_step: 1,
+            gamma: 0.99,
             len: 0,
             pos: 0,
             staging: Staging::default(),
         }
+    }
+
+    /// Samples n-step returns discounted by `gamma` (n = 1: one-step transitions, the default).
+    pub fn with_n_step(mut self, n: usize, gamma: f64) -> Self {
+        assert!(n >= 1, "n-step returns need n >= 1");
+        self.n_step = n;
+        self.gamma = gamma;
+        self
+    }
+
+    pub fn n_step(&self) -> usize {
+        self.n_step
     }
 
     pub fn capacity(&self) -> usize {
@@ -86,7 +112,8 @@ impl ReplayBuffer {
         self.pos
     }
 
-    /// Stores one transition; `action` is the agent's action in [-1, 1]^|A|.
+    /// Stores one transition; `action` is the agent's action in [-1, 1]^|A|. A terminal
+    /// transition ends its episode; a truncated one is marked with [`ReplayBuffer::end_episode`].
     pub fn push(
         &mut self,
         obs: &[f32],
@@ -104,18 +131,54 @@ impl ReplayBuffer {
         self.actions[i * a..(i + 1) * a].copy_from_slice(action);
         self.rewards[i] = reward;
         self.terminated[i] = if terminated { 1.0 } else { 0.0 };
+        self.episode_end[i] = self.terminated[i];
         self.pos = (self.pos + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Marks the newest transition as its episode's last (a time limit, which is not terminal).
+    pub fn end_episode(&mut self) {
+        if self.len > 0 {
+            let newest = (self.pos + self.capacity - 1) % self.capacity;
+            self.episode_end[newest] = 1.0;
+        }
+    }
+
+    /// Whether transition `i` (0 = oldest stored) is the last of its episode.
+    pub fn ends_episode(&self, i: usize) -> bool {
+        assert!(i < self.len, "index {i} out of {} stored", self.len);
+        self.episode_end[self.slot(i)] != 0.0
+    }
+
+    fn slot(&self, i: usize) -> usize {
+        if self.len < self.capacity {
+            i
+        } else {
+            (self.pos + i) % self.capacity
+        }
+    }
+
+    /// The n-step return from slot `first`: (sum_{k<m} gamma^k r_k, the slot of the m-th
+    /// transition, gamma^m), with m <= n cut short at the episode's end and at the newest
+    /// stored transition, which has no successor yet.
+    fn n_step_from(&self, first: usize) -> (f32, usize, f32) {
+        let newest = (self.pos + self.capacity - 1) % self.capacity;
+        let (mut j, mut ret, mut discount) = (first, f64::from(self.rewards[first]), self.gamma);
+        for _ in 1..self.n_step {
+            if self.episode_end[j] != 0.0 || j == newest {
+                break;
+            }
+            j = (j + 1) % self.capacity;
+            ret += discount * f64::from(self.rewards[j]);
+            discount *= self.gamma;
+        }
+        (ret as f32, j, discount as f32)
     }
 
     /// Transition `i` (0 = oldest stored) as (obs, action, reward, next_obs, terminated).
     pub fn get(&self, i: usize) -> (&[f32], &[f32], f32, &[f32], bool) {
         assert!(i < self.len, "index {i} out of {} stored", self.len);
-        let slot = if self.len < self.capacity {
-            i
-        } else {
-            (self.pos + i) % self.capacity
-        };
+        let slot = self.slot(i);
         let (o, a) = (self.obs_dim, self.act_dim);
         (
             &self.obs[slot * o..(slot + 1) * o],
@@ -127,25 +190,36 @@ impl ReplayBuffer {
     }
 
     /// Draws `batch` transitions uniformly with replacement (as Stable-Baselines3) and copies
-    /// them to `device`. Panics on an empty buffer.
+    /// them to `device`; with n-step returns each row holds the return from the drawn
+    /// transition and the state it bootstraps from. Panics on an empty buffer.
     pub fn sample(&mut self, batch: usize, rng: &mut Stream, device: Device) -> Batch {
         assert!(self.len > 0, "sampling from an empty replay buffer");
         let (o, a) = (self.obs_dim, self.act_dim);
-        let s = &mut self.staging;
+        // Taken out for the loop, which reads the rest of `self`, and put back at the end.
+        let mut s = std::mem::take(&mut self.staging);
         s.obs.clear();
         s.actions.clear();
         s.rewards.clear();
         s.next_obs.clear();
         s.terminated.clear();
+        s.discount.clear();
         for _ in 0..batch {
             let i = rng.index(self.len);
             s.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
-            s.next_obs
-                .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
             s.actions
                 .extend_from_slice(&self.actions[i * a..(i + 1) * a]);
-            s.rewards.push(self.rewards[i]);
-            s.terminated.push(self.terminated[i]);
+            // One-step rows take the original path, so runs without n-step stay bit-identical.
+            let (reward, last) = if self.n_step == 1 {
+                (self.rewards[i], i)
+            } else {
+                let (ret, last, discount) = self.n_step_from(i);
+                s.discount.push(discount);
+                (ret, last)
+            };
+            s.next_obs
+                .extend_from_slice(&self.next_obs[last * o..(last + 1) * o]);
+            s.rewards.push(reward);
+            s.terminated.push(self.terminated[last]);
         }
         let b = batch as i64;
         let t = |v: &[f32], d: usize| {
@@ -156,13 +230,16 @@ impl ReplayBuffer {
                 x.to_device(device)
             }
         };
-        Batch {
+        let batch = Batch {
             obs: t(&s.obs, o),
             actions: t(&s.actions, a),
             rewards: t(&s.rewards, 1),
             next_obs: t(&s.next_obs, o),
             terminated: t(&s.terminated, 1),
-        }
+            discount: (self.n_step > 1).then(|| t(&s.discount, 1)),
+        };
+        self.staging = s;
+        batch
     }
 }
 
@@ -239,5 +316,94 @@ mod tests {
         }
         // Uniform draws of 256 from 50 hit nearly all of them.
         assert!(seen.len() > 40, "{}", seen.len());
+    }
+
+    /// Episodes of lengths 4 (terminal) and 3 (truncated), then 2 steps of a third still
+    /// running; rewards 1, 2, 3, ... in order, observation k for the k-th transition.
+    fn episodes(n_step: usize, capacity: usize) -> ReplayBuffer {
+        let mut b = ReplayBuffer::new(capacity, 1, 1).with_n_step(n_step, 0.5);
+        let mut k = 0.0;
+        for (len, terminal, ended) in [(4, true, true), (3, false, true), (2, false, false)] {
+            for step in 0..len {
+                let last = step == len - 1;
+                b.push(&[k], &[0.0], k + 1.0, &[k + 0.5], terminal && last);
+                if last && ended {
+                    b.end_episode();
+                }
+                k += 1.0;
+            }
+        }
+        b
+    }
+
+    /// Every row of a large batch, keyed by its observation: (return, next obs, terminal,
+    /// discount).
+    fn rows(b: &mut ReplayBuffer) -> std::collections::BTreeMap<i64, (f32, f32, f32, f32)> {
+        let batch = b.sample(512, &mut Stream::new(1, 0), Device::Cpu);
+        let v = |t: &Tensor| Vec::<f32>::try_from(t.view([-1])).unwrap();
+        let (obs, rew, next, term) = (
+            v(&batch.obs),
+            v(&batch.rewards),
+            v(&batch.next_obs),
+            v(&batch.terminated),
+        );
+        let disc = v(batch
+            .discount
+            .as_ref()
+            .expect("n-step rows carry their discount"));
+        (0..obs.len())
+            .map(|r| (obs[r] as i64, (rew[r], next[r], term[r], disc[r])))
+            .collect()
+    }
+
+    #[test]
+    fn n_step_returns_stop_at_episode_ends_and_at_the_newest_transition() {
+        let mut b = episodes(3, 100);
+        let got = rows(&mut b);
+        assert_eq!(got.len(), 9, "all 9 transitions drawn");
+        // (first transition, return, bootstrap's next obs, terminal, discount), gamma 0.5.
+        let want = [
+            (0, 1.0 + 0.5 * 2.0 + 0.25 * 3.0, 2.5, 0.0, 0.125),
+            (1, 2.0 + 0.5 * 3.0 + 0.25 * 4.0, 3.5, 1.0, 0.125),
+            // Episode 1 ends in a collision after transition 3: no reward of episode 2 leaks in.
+            (2, 3.0 + 0.5 * 4.0, 3.5, 1.0, 0.25),
+            (3, 4.0, 3.5, 1.0, 0.5),
+            (4, 5.0 + 0.5 * 6.0 + 0.25 * 7.0, 6.5, 0.0, 0.125),
+            // Episode 2 ends at a time limit: cut short, but not terminal (it bootstraps).
+            (5, 6.0 + 0.5 * 7.0, 6.5, 0.0, 0.25),
+            (6, 7.0, 6.5, 0.0, 0.5),
+            // The running episode: its newest transition has no successor yet.
+            (7, 8.0 + 0.5 * 9.0, 8.5, 0.0, 0.25),
+            (8, 9.0, 8.5, 0.0, 0.5),
+        ];
+        for (k, ret, next, term, disc) in want {
+            assert_eq!(got[&k], (ret, next, term, disc), "transition {k}");
+        }
+    }
+
+    #[test]
+    fn n_step_returns_follow_the_ring_across_the_wrap() {
+        // Capacity 5 keeps transitions 4..9, stored in slots 4, 0, 1, 2, 3: episode 2 (4, 5, 6)
+        // runs across the end of the storage, and the oldest (4) follows the newest (8) there.
+        let mut b = episodes(3, 5);
+        assert_eq!(b.position(), 4);
+        let got = rows(&mut b);
+        assert_eq!(got.keys().copied().collect::<Vec<_>>(), [4, 5, 6, 7, 8]);
+        assert_eq!(got[&4], (5.0 + 0.5 * 6.0 + 0.25 * 7.0, 6.5, 0.0, 0.125));
+        assert_eq!(got[&8], (9.0, 8.5, 0.0, 0.5));
+        assert!(b.ends_episode(2) && !b.ends_episode(1) && !b.ends_episode(4));
+    }
+
+    #[test]
+    fn one_step_sampling_is_unchanged_by_the_episode_marks() {
+        let mut one = episodes(1, 100);
+        let batch = one.sample(64, &mut Stream::new(1, 0), Device::Cpu);
+        assert!(batch.discount.is_none());
+        let obs = Vec::<f32>::try_from(batch.obs.view([-1])).unwrap();
+        let rew = Vec::<f32>::try_from(batch.rewards.view([-1])).unwrap();
+        let next = Vec::<f32>::try_from(batch.next_obs.view([-1])).unwrap();
+        for r in 0..64 {
+            assert_eq!((rew[r], next[r]), (obs[r] + 1.0, obs[r] + 0.5));
+        }
     }
 }

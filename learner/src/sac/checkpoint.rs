@@ -220,6 +220,7 @@ pub fn save<E: Environment>(
             ("rewards", Tensor::from_slice(&b.rewards[..n])),
             ("next_obs", Tensor::from_slice(&b.next_obs[..n * o])),
             ("terminated", Tensor::from_slice(&b.terminated[..n])),
+            ("episode_end", Tensor::from_slice(&b.episode_end[..n])),
         ];
         Tensor::write_safetensors(&named, p)
     })?;
@@ -471,6 +472,22 @@ pub fn load<E: Environment>(dir: &Path, tr: &mut Trainer<E>) -> Result<(), Check
     }
     b.len = len;
     b.pos = pos;
+    match named.get("episode_end") {
+        Some(t) if t.numel() == len && t.kind() == Kind::Float => {
+            t.to_device(Device::Cpu)
+                .copy_data(&mut b.episode_end[..len], len);
+        }
+        Some(t) => {
+            return Err(corrupt(format!(
+                "replay.safetensors: episode_end has {} {:?} values, expected {len} f32",
+                t.numel(),
+                t.kind()
+            )));
+        }
+        // Checkpoints written before the field existed: an episode ends where the next stored
+        // transition does not start from this one's next state (a reset draws a new start pose).
+        None => infer_episode_ends(b, meta.needs_reset),
+    }
 
     tr.counters = meta.counters;
     tr.seed = meta.seed;
@@ -485,4 +502,28 @@ pub fn load<E: Environment>(dir: &Path, tr: &mut Trainer<E>) -> Result<(), Check
         tr.needs_reset = true;
     }
     Ok(())
+}
+
+/// Fills `episode_end` of a buffer loaded without it: terminal transitions, transitions whose
+/// successor in the buffer starts elsewhere than their next observation, and the newest one
+/// when the trainer was about to reset.
+fn infer_episode_ends(b: &mut super::ReplayBuffer, needs_reset: bool) {
+    let (len, cap, o) = (b.len, b.capacity(), b.obs_dim());
+    if len == 0 {
+        return;
+    }
+    let newest = (b.pos + cap - 1) % cap;
+    for slot in (0..cap).take(len) {
+        let ends = if slot == newest {
+            needs_reset
+        } else {
+            let next = (slot + 1) % cap;
+            b.next_obs[slot * o..(slot + 1) * o] != b.obs[next * o..(next + 1) * o]
+        };
+        b.episode_end[slot] = if ends || b.terminated[slot] != 0.0 {
+            1.0
+        } else {
+            0.0
+        };
+    }
 }

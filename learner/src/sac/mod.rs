@@ -441,14 +441,24 @@ impl Sac {
             let (a_next, logp_next) = self.actor.sample(&batch.next_obs, noise_next);
             let a_next = self.gated(&a_next, &batch.next_obs);
             let q_next = TwinCritic::min_q(&self.critic_target.forward(&batch.next_obs, &a_next));
-            let y = td_target(
-                &batch.rewards,
-                &batch.terminated,
-                &q_next,
-                &logp_next,
-                self.cfg.gamma,
-                alpha,
-            );
+            let y = match &batch.discount {
+                None => td_target(
+                    &batch.rewards,
+                    &batch.terminated,
+                    &q_next,
+                    &logp_next,
+                    self.cfg.gamma,
+                    alpha,
+                ),
+                Some(discount) => n_step_td_target(
+                    &batch.rewards,
+                    &batch.terminated,
+                    &q_next,
+                    &logp_next,
+                    discount,
+                    alpha,
+                ),
+            };
             match self.target_ceiling(alpha) {
                 Some(ceiling) => y.clamp_max(ceiling),
                 None => y,
@@ -539,6 +549,22 @@ pub fn td_target(
     rewards + (-terminated + 1.0) * v_next * gamma
 }
 
+/// The n-step soft TD target y = R + discount (1 - terminated) (min_k Q'_k(s_n, a') - alpha log
+/// pi(a'|s_n)), with R the discounted sum of the row's rewards and `discount` its gamma^n, all
+/// `[batch, 1]`. The entropy bonuses of the intermediate steps are left out, as in the n-step
+/// SAC of DrQ-v2: they belong to the behaviour policy's actions, not the current policy's.
+pub fn n_step_td_target(
+    returns: &Tensor,
+    terminated: &Tensor,
+    q_next_min: &Tensor,
+    log_prob_next: &Tensor,
+    discount: &Tensor,
+    alpha: f64,
+) -> Tensor {
+    let v_next = q_next_min - log_prob_next * alpha;
+    returns + (-terminated + 1.0) * v_next * discount
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -550,6 +576,34 @@ mod tests {
             cuda: false,
             ..SacConfig::default()
         }
+    }
+
+    /// The critics' target takes each row's own discount where the batch has one: gamma
+    /// everywhere gives the one-step target, 0 leaves the rewards alone.
+    #[test]
+    fn soft_target_uses_the_rows_discount() {
+        let sac = Sac::new(&small_cfg(), 3, 1, 4);
+        let mut buf = ReplayBuffer::new(64, 3, 1);
+        for i in 0..64 {
+            let x = i as f32 / 64.0;
+            buf.push(&[x, -x, 0.5], &[x - 0.5], -x, &[x, x, 0.1], i % 10 == 0);
+        }
+        let one = buf.sample(16, &mut Stream::new(0, 1), Device::Cpu);
+        let noise = Tensor::from_slice(&[0.3f32; 16]).view([16, 1]);
+        let with = |d: f64| Batch {
+            obs: one.obs.shallow_clone(),
+            actions: one.actions.shallow_clone(),
+            rewards: one.rewards.shallow_clone(),
+            next_obs: one.next_obs.shallow_clone(),
+            terminated: one.terminated.shallow_clone(),
+            discount: Some(Tensor::full([16, 1], d, (Kind::Float, Device::Cpu))),
+        };
+        let y1 = sac.soft_target(&one, &noise, 0.1);
+        let y_gamma = sac.soft_target(&with(sac.cfg.gamma), &noise, 0.1);
+        assert!(y1.allclose(&y_gamma, 1e-6, 1e-6, false));
+        let y0 = sac.soft_target(&with(0.0), &noise, 0.1);
+        assert!(y0.allclose(&one.rewards, 1e-6, 1e-6, false));
+        assert!(!y1.allclose(&y0, 1e-3, 1e-3, false));
     }
 
     #[test]

@@ -64,7 +64,8 @@ impl<E: Environment> Trainer<E> {
         agent.gate = env.action_gate();
         Self {
             agent,
-            buffer: ReplayBuffer::new(capacity, o, a),
+            buffer: ReplayBuffer::new(capacity, o, a)
+                .with_n_step(cfg.n_step.max(1) as usize, cfg.gamma),
             counters: Counters::default(),
             obs: vec![0.0; o],
             next_obs: vec![0.0; o],
@@ -121,6 +122,7 @@ impl<E: Environment> Trainer<E> {
         std::mem::swap(&mut self.obs, &mut self.next_obs);
         let mut episode_return = None;
         if t.terminated || t.truncated {
+            self.buffer.end_episode();
             self.counters.episodes += 1;
             episode_return = Some(self.counters.episode_return);
             self.needs_reset = true;

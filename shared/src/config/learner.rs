@@ -280,6 +280,20 @@ pub struct SacConfig {
     /// value of inputs far from the data (docs/sac.md, "Bounded targets"). false:
     /// Stable-Baselines3's critics.
     pub critic_layer_norm: bool,
+    /// Rewards summed into each critic target: y = sum_{k<n} gamma^k r_k + gamma^n (1 - done)
+    /// V(s_n), cut short where the episode ended or the buffer's newest transition is reached
+    /// (Sutton and Barto's n-step return, without an off-policy correction, as Rainbow and
+    /// DrQ-v2 use it). The bootstrap then carries less of the critics' own error, and a
+    /// collision's or a success's reward reaches the states n steps before it in one update
+    /// (docs/sac.md, "n-step targets"). 1: Stable-Baselines3's one-step target. Left out of the
+    /// serialised config at 1, so that checkpoints and run directories made before the key
+    /// existed keep their identity.
+    #[serde(skip_serializing_if = "is_one")]
+    pub n_step: u32,
+}
+
+fn is_one(n: &u32) -> bool {
+    *n == 1
 }
 
 /// DMP and ADMP (paper eqs. 1-5; DESIGN.md).
@@ -452,6 +466,7 @@ impl Default for SacConfig {
             gated_search: 0.0,
             target_max: None,
             critic_layer_norm: false,
+            n_step: 1,
         }
     }
 }
@@ -588,6 +603,7 @@ impl Validate for SacConfig {
         );
         validate_hidden(v, "hidden", &self.hidden);
         v.int_range("gradient_steps", self.gradient_steps.into(), 1, 1000);
+        v.int_range("n_step", self.n_step.into(), 1, 100);
         for (i, a) in self.initial_action.iter().enumerate() {
             v.check(
                 a.is_finite() && (-1.0..=1.0).contains(a),

@@ -112,3 +112,16 @@ fn method_names_are_the_serde_spellings() {
     }
     assert_eq!(Method::from_name("ADMP"), None);
 }
+
+#[test]
+fn n_step_is_validated_and_serialised_only_when_it_differs_from_one() {
+    let e = err::<LearnerConfig>("[sac]\nn_step = 0\n");
+    assert_eq!(e.field.as_deref(), Some("sac.n_step"), "{e}");
+    assert_eq!(e.location.map(|l| l.0), Some(2), "{e}");
+    // At 1 the key is absent, so configs and checkpoint identities from before it stay equal.
+    let one = toml::to_string(&SacConfig::default()).unwrap();
+    assert!(!one.contains("n_step"), "{one}");
+    let three: LearnerConfig = parse("[sac]\nn_step = 3\n", "l.toml").unwrap();
+    assert_eq!(three.sac.n_step, 3);
+    assert!(toml::to_string(&three).unwrap().contains("n_step = 3"));
+}
