@@ -274,3 +274,115 @@ fn eval_without_checkpoint_names_the_directory() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("checkpoints"), "{err}");
 }
+
+/// The columns of `episodes.csv` but the wall clock, which differs between two runs.
+fn episodes_without_wall_time(run: &Path) -> Vec<String> {
+    let csv = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let wall = header.iter().position(|c| *c == "wall_s").unwrap();
+    lines
+        .map(|l| {
+            let mut c: Vec<&str> = l.split(',').collect();
+            c.remove(wall);
+            c.join(",")
+        })
+        .collect()
+}
+
+/// With `[validation]` the best checkpoint is chosen by validation checks on a simulator of their
+/// own: the training episodes are those of the same run without validation, the checks are
+/// logged in `validation.csv` at the configured spacing, the best is the first check's policy
+/// (a `none` run never inserts, so no later check beats it), `learner eval` says how it was
+/// chosen, and a resume drops the checks of the steps it rolled back.
+#[test]
+fn validation_chooses_the_best_checkpoint_without_changing_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = train_tiny(dir.path(), "400");
+    let validated_cfg = dir.path().join("validated.toml");
+    std::fs::write(
+        &validated_cfg,
+        format!(
+            "{TINY}\n[validation]\nepisodes = 4\nmin_training_success = 0.0\nevery_episodes = 5\n"
+        ),
+    )
+    .unwrap();
+    let run = dir.path().join("validated");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--config",
+            validated_cfg.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--quiet",
+            "--threads",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        learner(&args)
+    };
+    let stdout = train(&["--steps", "400"]);
+    assert!(stdout.contains("in validation at step"), "{stdout}");
+    assert_eq!(
+        episodes_without_wall_time(&run),
+        episodes_without_wall_time(&plain),
+        "validation changed the training episodes"
+    );
+
+    let checks = std::fs::read_to_string(run.join("validation.csv")).unwrap();
+    let rows: Vec<Vec<String>> = checks
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    assert!(rows.len() >= 3, "{checks}");
+    let episodes: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    assert_eq!(
+        episodes[0], 20,
+        "first check after the first full window: {checks}"
+    );
+    assert!(episodes.windows(2).all(|w| w[1] - w[0] >= 5), "{checks}");
+    for r in &rows {
+        assert_eq!(r[3], "4", "4 trials per check: {checks}");
+        let groups: u32 = (6..10).map(|i| r[i].parse::<u32>().unwrap()).sum();
+        assert_eq!(groups.to_string(), r[4], "group successes add up: {checks}");
+    }
+    let best_flags: Vec<&str> = rows.iter().map(|r| r[12].as_str()).collect();
+    assert_eq!(best_flags[0], "true", "{checks}");
+    assert!(best_flags[1..].iter().all(|b| *b == "false"), "{checks}");
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["best_chosen_by"], "validation", "{summary}");
+    let best_step = summary["best_step"].as_u64().unwrap();
+    assert_eq!(best_step.to_string(), rows[0][1], "{summary} {checks}");
+    assert_eq!(
+        summary["validation_checks"].as_u64(),
+        Some(rows.len() as u64)
+    );
+    let md = learner(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--episodes-per-group",
+        "1",
+        "--threads",
+        "1",
+    ]);
+    assert!(
+        md.contains(&format!(
+            "({best_step} training steps, the best validation success rate)"
+        )),
+        "{md}"
+    );
+
+    // A check logged after the checkpoint a resume starts from is dropped.
+    let mut edited = checks.clone();
+    edited.push_str("999,999999,1.0,4,4,1.0,1,1,1,1,0,0.1,true\n");
+    std::fs::write(run.join("validation.csv"), edited).unwrap();
+    train(&["--resume", "--steps", "450"]);
+    let resumed = std::fs::read_to_string(run.join("validation.csv")).unwrap();
+    assert!(!resumed.contains("999,999999"), "{resumed}");
+    assert!(resumed.starts_with(&checks), "{resumed}");
+}

@@ -7,6 +7,7 @@ use crate::insertion::build::{
 };
 use crate::insertion::metrics;
 use crate::insertion::run::{BestCheckpoint, RunDir, write_atomic};
+use crate::insertion::validation::Validation;
 use crate::sac::Trainer;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
 use anyhow::{Context, bail};
@@ -137,7 +138,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     let mut run = RunDir::open(&out, Some(trainer.counters.episodes))?;
-    let mut best = BestCheckpoint::open(&out, &run.rows, trainer.counters.steps)?;
+    let mut validation = Validation::open(&cfg, &controller_cfg, &out, trainer.counters.steps)?;
+    let mut best = match &validation {
+        Some(v) => BestCheckpoint::open_scored(&out, &v.scores(), trainer.counters.steps)?,
+        None => BestCheckpoint::open(&out, &run.rows, trainer.counters.steps)?,
+    };
     write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
     write_atomic(
         &out.join("controller.toml"),
@@ -215,9 +220,39 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 eprintln!("step {} {msg}", trainer.counters.steps);
             }
             bar.set_message(msg);
-            if best.improves(row) {
-                let rate = row.success_rate_20;
-                best.save(&trainer, rate)?;
+            match validation.as_mut() {
+                Some(v) if v.due(row) => {
+                    let row = row.clone();
+                    let check = v.check(&mut trainer, &row, |rate| best.beats(rate))?;
+                    let (rate, is_best) = (check.success_rate, check.best);
+                    let line = format!(
+                        "validation after episode {} (training {:.0}%): {}/{} [{} {} {} {}]{}",
+                        row.episode,
+                        100.0 * row.success_rate_20,
+                        check.successes,
+                        check.trials,
+                        check.group_1,
+                        check.group_2,
+                        check.group_3,
+                        check.group_4,
+                        if is_best { ", new best" } else { "" }
+                    );
+                    if args.quiet {
+                        eprintln!("step {} {line}", trainer.counters.steps);
+                    } else {
+                        bar.println(line);
+                    }
+                    if is_best {
+                        best.save(&trainer, rate)?;
+                    }
+                }
+                Some(_) => {}
+                None => {
+                    if best.improves(row) {
+                        let rate = row.success_rate_20;
+                        best.save(&trainer, rate)?;
+                    }
+                }
             }
         }
         if trainer.counters.steps.is_multiple_of(25) {
@@ -262,7 +297,17 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "checkpoint": dir.display().to_string(),
         "best_checkpoint": best.dir()?.map(|d| d.display().to_string()),
         "best_step": best.best().map(|(step, _)| step),
-        "best_success_rate_20": best.best().map(|(_, rate)| rate),
+        "best_chosen_by": if validation.is_some() { "validation" } else { "training_success_rate_20" },
+        "best_success_rate_20": best.best().and_then(|(step, rate)| match &validation {
+            Some(_) => run
+                .rows
+                .iter()
+                .find(|r| r.end_step == step)
+                .map(|r| r.success_rate_20),
+            None => Some(rate),
+        }),
+        "best_validation_success_rate": validation.as_ref().and(best.best().map(|(_, rate)| rate)),
+        "validation_checks": validation.as_ref().map(|v| v.rows().len()),
     });
     write_atomic(
         &out.join("summary.json"),
@@ -277,8 +322,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         converged.map_or("not reached".to_owned(), |s| s.to_string())
     );
     if let Some((step, rate)) = best.best() {
+        let by = if validation.is_some() {
+            "in validation"
+        } else {
+            "over 20 training episodes"
+        };
         println!(
-            "best policy: {:.0}% success over 20 episodes at step {step} ({})",
+            "best policy: {:.0}% success {by} at step {step} ({})",
             100.0 * rate,
             BestCheckpoint::root_of(&out).display()
         );

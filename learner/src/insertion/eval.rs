@@ -178,8 +178,11 @@ pub struct EvalReport {
     pub method: String,
     pub seed: u64,
     pub checkpoint: PathBuf,
-    /// The checkpoint is the run's best policy by training success (`<run>/best/`).
+    /// The checkpoint is the run's best policy (`<run>/best/`).
     pub checkpoint_is_best: bool,
+    /// The run chose its best policy by validation checks (`[validation]`), not by training
+    /// success.
+    pub best_by_validation: bool,
     /// Training steps of the checkpoint.
     pub checkpoint_steps: u64,
     pub trials_per_group: u32,
@@ -215,7 +218,9 @@ impl EvalReport {
              group, seed {}; DMP parameters: {dmp}.\n",
             self.checkpoint.display(),
             self.checkpoint_steps,
-            if self.checkpoint_is_best {
+            if self.checkpoint_is_best && self.best_by_validation {
+                ", the best validation success rate"
+            } else if self.checkpoint_is_best {
                 ", the best training success rate"
             } else {
                 ""
@@ -359,6 +364,8 @@ pub fn evaluate_run(
         seed: cfg.seed,
         checkpoint: dir,
         checkpoint_is_best: is_best,
+        best_by_validation: cfg.validation.episodes > 0
+            && cfg.env == shared::config::EnvKind::Local,
         checkpoint_steps: trainer.counters.steps,
         trials_per_group: trials,
         eval_seed: seed,

@@ -14,3 +14,4 @@ pub mod modular;
 pub mod reward;
 pub mod run;
 pub mod subgoal;
+pub mod validation;

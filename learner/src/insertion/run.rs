@@ -6,7 +6,9 @@
 //!   controller.toml      the resolved controller config
 //!   episodes.csv         one row per finished training episode
 //!   checkpoints/step-N/  atomic SAC checkpoints (the newest two are kept)
-//!   best/step-N/         the policy of the best training success rate so far (one checkpoint)
+//!   best/step-N/         the best policy so far (one checkpoint): by training success rate, or
+//!                        by validation checks with `[validation]` on
+//!   validation.csv       one row per validation check (with `[validation]` on)
 //!   learning_curve.png   return and success rate per episode
 //!   summary.json         written at the end: steps, episodes, steps to converge, P_col, wall time
 //! ```
@@ -76,15 +78,17 @@ pub fn outcome_name(end: EpisodeEnd) -> &'static str {
     }
 }
 
-/// The best policy of a run by its training success: `<run>/best/step-N/`, one full checkpoint
-/// (the format of `checkpoints/`, so `learner eval` and `--resume` read it alike), written right
-/// after the episode whose success rate over the last 20 episodes first exceeded every earlier
-/// full window's. SAC's policy often gets worse after it has converged (docs/RESULTS.md, A3),
-/// and the last checkpoint is then not the policy a user wants to evaluate or deploy.
-/// Stable-Baselines3's `EvalCallback` keeps a `best_model` for the same reason, chosen by
-/// separate evaluation episodes; here the training episodes choose, which costs no extra
-/// simulation (they are stochastic-policy episodes, so the choice is a proxy for the
-/// deterministic policy that `learner eval` runs).
+/// The best policy of a run: `<run>/best/step-N/`, one full checkpoint (the format of
+/// `checkpoints/`, so `learner eval` and `--resume` read it alike), written right after the
+/// episode whose score first exceeded every earlier one's. SAC's policy often gets worse after it
+/// has converged (docs/RESULTS.md, A3), and the last checkpoint is then not the policy a user
+/// wants to evaluate or deploy. Stable-Baselines3's `EvalCallback` keeps a `best_model` for the
+/// same reason, chosen by separate evaluation episodes. The score is one of two:
+/// - by default the success rate over the last 20 training episodes (once 20 are logged), which
+///   costs no extra simulation but ranks stochastic-policy episodes, a proxy for the
+///   deterministic policy that `learner eval` runs;
+/// - with `[validation]` on, the success rate of a validation check
+///   ([`super::validation::Validation`]): the deterministic policy on held-out start poses.
 #[derive(Debug)]
 pub struct BestCheckpoint {
     root: PathBuf,
@@ -103,6 +107,22 @@ impl BestCheckpoint {
     /// to episodes the resume dropped, so it is deleted; the rate to beat is then that of the
     /// best full window logged up to the kept checkpoint's step.
     pub fn open(run_root: &Path, rows: &[EpisodeRow], resumed_steps: u64) -> anyhow::Result<Self> {
+        let scores: Vec<(u64, f64)> = rows
+            .iter()
+            .filter(|r| Self::window_full(r))
+            .map(|r| (r.end_step, r.success_rate_20))
+            .collect();
+        Self::open_scored(run_root, &scores, resumed_steps)
+    }
+
+    /// [`BestCheckpoint::open`] for a run scored otherwise: `scores` are the (step, score) pairs
+    /// logged so far (validation checks), of which the kept checkpoint's is the best up to its
+    /// step.
+    pub fn open_scored(
+        run_root: &Path,
+        scores: &[(u64, f64)],
+        resumed_steps: u64,
+    ) -> anyhow::Result<Self> {
         let root = Self::root_of(run_root);
         let mut best = None;
         for (step, dir) in checkpoint::list(&root)? {
@@ -110,10 +130,10 @@ impl BestCheckpoint {
                 std::fs::remove_dir_all(&dir)
                     .with_context(|| format!("removing {}", dir.display()))?;
             } else {
-                let rate = rows
+                let rate = scores
                     .iter()
-                    .filter(|r| r.end_step <= step && Self::window_full(r))
-                    .map(|r| r.success_rate_20)
+                    .filter(|(at, _)| *at <= step)
+                    .map(|(_, score)| *score)
                     .fold(0.0, f64::max);
                 best = Some((step, rate));
             }
@@ -128,7 +148,12 @@ impl BestCheckpoint {
     /// True if the episode just logged (`row`) sets a new best: its window is full and its
     /// success rate exceeds the best checkpoint's (any full window does when there is none yet).
     pub fn improves(&self, row: &EpisodeRow) -> bool {
-        Self::window_full(row) && self.best.is_none_or(|(_, rate)| row.success_rate_20 > rate)
+        Self::window_full(row) && self.beats(row.success_rate_20)
+    }
+
+    /// True if `score` sets a new best: it exceeds the best checkpoint's, or there is none yet.
+    pub fn beats(&self, score: f64) -> bool {
+        self.best.is_none_or(|(_, rate)| score > rate)
     }
 
     /// Saves `trainer` as the new best checkpoint (replacing the old one atomically: the new
@@ -430,5 +455,19 @@ mod tests {
         assert_eq!(rolled_back.best(), None);
         assert!(rolled_back.dir().unwrap().is_none());
         assert!(rolled_back.improves(&row(21, 240, 0.1)));
+    }
+
+    #[test]
+    fn a_validated_best_is_reopened_with_its_checks_score() {
+        let run = tempfile::tempdir().unwrap();
+        let mut best = BestCheckpoint::open_scored(run.path(), &[], 0).unwrap();
+        assert!(best.beats(0.0), "the first check is the best so far");
+        best.save(&trainer_at(300), 0.75).unwrap();
+        // Checks at 250 (0.5), 300 (0.75, the saved one) and 400 (0.6): the score to beat is the
+        // best check up to the kept step, not the later one.
+        let checks = [(250, 0.5), (300, 0.75), (400, 0.6)];
+        let reopened = BestCheckpoint::open_scored(run.path(), &checks, 450).unwrap();
+        assert_eq!(reopened.best(), Some((300, 0.75)));
+        assert!(!reopened.beats(0.75) && reopened.beats(0.8));
     }
 }

@@ -87,6 +87,78 @@ pub struct LearnerConfig {
     pub exploration: ExplorationConfig,
     /// How `env = "ipc"` talks to controller-rt.
     pub ipc: IpcConfig,
+    /// Validation episodes that choose the best checkpoint (off by default; left out of the
+    /// serialised config while off, so run directories made before it existed keep their
+    /// identity).
+    #[serde(skip_serializing_if = "ValidationConfig::is_off")]
+    pub validation: ValidationConfig,
+}
+
+/// How `learner train` chooses the run's best checkpoint (`<run>/best/`, what `learner eval`
+/// evaluates by default). With `episodes = 0` the best is the policy of the best training success
+/// rate over 20 episodes: free, but those are stochastic-policy episodes, and on A2/A3 the policy
+/// they choose evaluates below them (docs/RESULTS.md). With `episodes > 0` the deterministic
+/// policy is run on `episodes` validation episodes, split evenly over `learner eval`'s four
+/// start-pose groups, on a second simulator whose start poses come from `seed` (not `learner
+/// eval`'s, so the evaluation stays a held-out test), and the best is the policy of the most
+/// validation successes (Stable-Baselines3's `EvalCallback`). Validation does not touch the
+/// training episodes: a run is the same with it as without, but for `best/`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ValidationConfig {
+    /// Validation episodes per check, a multiple of 4 (0: choose by training success).
+    pub episodes: u32,
+    /// A check runs only after an episode whose training success rate over the last 20
+    /// episodes is at least this: a policy that rarely inserts in training is not worth the
+    /// simulation.
+    pub min_training_success: f64,
+    /// At least this many training episodes between two checks.
+    pub every_episodes: u32,
+    /// Seed of the validation start poses: check c's trial k of group g resets with
+    /// `seed + g * episodes / 4 + k` (the same poses at every check, so checks compare).
+    pub seed: u64,
+}
+
+impl ValidationConfig {
+    /// True when validation is off (`episodes = 0`) and every other field is the default.
+    pub fn is_off(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Trials per start-pose group of one check.
+    pub fn trials_per_group(&self) -> u32 {
+        self.episodes / 4
+    }
+}
+
+impl Default for ValidationConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 0,
+            min_training_success: 0.5,
+            every_episodes: 10,
+            seed: 2_000_000,
+        }
+    }
+}
+
+impl Validate for ValidationConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.check(
+            self.episodes.is_multiple_of(4) && self.episodes <= 400,
+            "episodes",
+            || {
+                format!(
+                    "{} is not a multiple of 4 (one share per start-pose group) in 0..=400",
+                    self.episodes
+                )
+            },
+        );
+        v.range("min_training_success", self.min_training_success, 0.0, 1.0);
+        v.check(self.every_episodes >= 1, "every_episodes", || {
+            "must be at least 1".to_owned()
+        });
+    }
 }
 
 /// How the daemon paces an episode of the `ipc` environment.
@@ -438,6 +510,7 @@ impl Default for LearnerConfig {
             modular: ModularConfig::default(),
             exploration: ExplorationConfig::default(),
             ipc: IpcConfig::default(),
+            validation: ValidationConfig::default(),
         }
     }
 }
@@ -561,6 +634,7 @@ impl Validate for LearnerConfig {
         v.nested("modular", &self.modular);
         v.nested("exploration", &self.exploration);
         v.nested("ipc", &self.ipc);
+        v.nested("validation", &self.validation);
     }
 }
 

@@ -125,3 +125,28 @@ fn n_step_is_validated_and_serialised_only_when_it_differs_from_one() {
     assert_eq!(three.sac.n_step, 3);
     assert!(toml::to_string(&three).unwrap().contains("n_step = 3"));
 }
+
+#[test]
+fn validation_is_checked_and_serialised_only_when_it_is_on() {
+    let e = err::<LearnerConfig>("task = \"l-a3\"\n[validation]\nepisodes = 10\n");
+    assert_eq!(e.field.as_deref(), Some("validation.episodes"), "{e}");
+    assert_eq!(e.location.map(|l| l.0), Some(3), "{e}");
+    let e = err::<LearnerConfig>("[validation]\nepisodes = 20\nmin_training_success = 1.5\n");
+    assert_eq!(
+        e.field.as_deref(),
+        Some("validation.min_training_success"),
+        "{e}"
+    );
+    // Off, the table is absent: resolved configs from before it existed stay equal.
+    let off = toml::to_string(&LearnerConfig::default()).unwrap();
+    assert!(!off.contains("[validation]"), "{off}");
+    let on: LearnerConfig = parse("[validation]\nepisodes = 20\n", "l.toml").unwrap();
+    assert_eq!(on.validation.trials_per_group(), 5);
+    let text = toml::to_string(&on).unwrap();
+    assert!(
+        text.contains("[validation]") && text.contains("episodes = 20"),
+        "{text}"
+    );
+    let back: LearnerConfig = parse(&text, "l.toml").unwrap();
+    assert_eq!(back, on);
+}
