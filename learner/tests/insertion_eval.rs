@@ -294,7 +294,8 @@ fn episodes_without_wall_time(run: &Path) -> Vec<String> {
 /// own: the training episodes are those of the same run without validation, the checks are
 /// logged in `validation.csv` at the configured spacing, the best is the first check's policy
 /// (a `none` run never inserts, so no later check beats it), `learner eval` says how it was
-/// chosen, and a resume drops the checks of the steps it rolled back.
+/// chosen, and a resume drops the checks of the steps it rolled back. The checks draw stochastic
+/// actions, from a noise stream of their own: training's draws are left alone.
 #[test]
 fn validation_chooses_the_best_checkpoint_without_changing_training() {
     let dir = tempfile::tempdir().unwrap();
@@ -303,7 +304,7 @@ fn validation_chooses_the_best_checkpoint_without_changing_training() {
     std::fs::write(
         &validated_cfg,
         format!(
-            "{TINY}\n[validation]\nepisodes = 4\nmin_training_success = 0.0\nevery_episodes = 5\n"
+            "{TINY}\n[validation]\nepisodes = 4\nmin_training_success = 0.0\nevery_episodes = 5\npolicy = \"stochastic\"\n"
         ),
     )
     .unwrap();
@@ -385,4 +386,36 @@ fn validation_chooses_the_best_checkpoint_without_changing_training() {
     let resumed = std::fs::read_to_string(run.join("validation.csv")).unwrap();
     assert!(!resumed.contains("999,999999"), "{resumed}");
     assert!(resumed.starts_with(&checks), "{resumed}");
+}
+
+/// `--policy stochastic` draws the actions, seeded by each trial: the same seed gives the same
+/// table, and the report names the policy.
+#[test]
+fn a_stochastic_evaluation_is_reproducible_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = train_tiny(dir.path(), "150");
+    let eval = |out: &str| {
+        let out = dir.path().join(out);
+        learner(&[
+            "eval",
+            "--run",
+            run.to_str().unwrap(),
+            "--episodes-per-group",
+            "2",
+            "--threads",
+            "1",
+            "--policy",
+            "stochastic",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        std::fs::read_to_string(out).unwrap()
+    };
+    let (first, second) = (eval("a.md"), eval("b.md"));
+    assert!(first.contains("; stochastic policy, 2 trials"), "{first}");
+    assert_eq!(group_rows(&first), group_rows(&second));
+    assert_eq!(
+        first.replace("b.md", "a.md"),
+        second.replace("b.md", "a.md")
+    );
 }

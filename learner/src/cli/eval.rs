@@ -4,6 +4,7 @@ use crate::insertion::eval::{CheckpointChoice, evaluate_run};
 use crate::insertion::run::write_atomic;
 use crate::sac::train::{default_threads, tune_allocator};
 use clap::Args;
+use shared::config::EvalPolicy;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -11,7 +12,7 @@ pub struct EvalArgs {
     /// Run directory written by `learner train` (config.toml, controller.toml, checkpoints/).
     #[arg(long)]
     pub run: PathBuf,
-    /// Deterministic-policy trials per start-pose group (paper: 20).
+    /// Trials per start-pose group (paper: 20).
     #[arg(long, default_value_t = 20)]
     pub episodes_per_group: u32,
     /// Seed of the trials' start poses (trial k of group g uses seed + g * trials + k).
@@ -22,6 +23,10 @@ pub struct EvalArgs {
     /// has one, else the last.
     #[arg(long, value_name = "best|last|DIR")]
     pub checkpoint: Option<String>,
+    /// `deterministic` (tanh(mu), the default) or `stochastic` (actions drawn from the policy as
+    /// in training, the noise seeded by each trial's seed).
+    #[arg(long, default_value = "deterministic", value_parser = parse_policy)]
+    pub policy: EvalPolicy,
     /// Markdown output; default `<run>/eval.md`.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -34,6 +39,16 @@ pub struct EvalArgs {
     pub threads: Option<i32>,
 }
 
+fn parse_policy(s: &str) -> Result<EvalPolicy, String> {
+    match s {
+        "deterministic" => Ok(EvalPolicy::Deterministic),
+        "stochastic" => Ok(EvalPolicy::Stochastic),
+        _ => Err(format!(
+            "unknown policy `{s}`; one of deterministic, stochastic"
+        )),
+    }
+}
+
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     tune_allocator();
     tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
@@ -41,7 +56,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .checkpoint
         .as_deref()
         .map_or(CheckpointChoice::BestOrLast, CheckpointChoice::parse);
-    let report = evaluate_run(&args.run, &choice, args.episodes_per_group, args.seed)?;
+    let report = evaluate_run(
+        &args.run,
+        &choice,
+        args.episodes_per_group,
+        args.seed,
+        args.policy,
+    )?;
     let md = report.markdown();
     let out = args.out.unwrap_or_else(|| args.run.join("eval.md"));
     write_atomic(&out, md.as_bytes())?;

@@ -30,7 +30,7 @@ pub enum Command {
     /// checkpoints, learning curve).
     Train(train::TrainArgs),
     /// Evaluate a training run's newest checkpoint with the paper's Table 1 protocol
-    /// (start-pose groups, deterministic policy); writes a Markdown table.
+    /// (start-pose groups, deterministic or stochastic policy); writes a Markdown table.
     Eval(eval::EvalArgs),
     /// Experiments: seeds x tasks x methods of training runs, in parallel processes or as cluster
     /// jobs, and the paper's figures and tables from the finished runs.

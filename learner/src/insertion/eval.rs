@@ -21,9 +21,10 @@ use super::env::{EpisodeEnd, InsertionEnv};
 use super::modular::DMP_PARAMS;
 use super::run::BestCheckpoint;
 use crate::env::Environment;
-use crate::sac::{Sac, Trainer, checkpoint};
+use crate::sac::rng::Stream;
+use crate::sac::{Sac, Trainer, checkpoint, streams};
 use anyhow::Context;
-use shared::config::{ControllerConfig, LearnerConfig, StartDistribution};
+use shared::config::{ControllerConfig, EvalPolicy, LearnerConfig, StartDistribution};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -99,15 +100,19 @@ impl GroupResult {
     }
 }
 
-/// Runs the protocol with `agent` (deterministic) on `env`: `trials` episodes per group of
-/// [`start_groups`] of the env's task. The env's start distribution and evaluation mode are
-/// restored afterwards.
+/// Runs the protocol with `agent` on `env`: `trials` episodes per group of [`start_groups`] of
+/// the env's task, with the actions `policy` says (a stochastic trial's noise is seeded by the
+/// trial's seed, from a stream of its own). The env's start distribution and evaluation mode, and
+/// the agent's training noise stream, are restored afterwards.
 pub fn evaluate_groups(
     agent: &mut Sac,
     env: &mut InsertionEnv,
     trials: u32,
     seed: u64,
+    policy: EvalPolicy,
 ) -> anyhow::Result<Vec<GroupResult>> {
+    let deterministic = policy == EvalPolicy::Deterministic;
+    let training_noise = agent.noise_rng.clone();
     let original = env.task().start.clone();
     let o = env.observation_spec().dim();
     let a = env.action_spec().dim();
@@ -122,8 +127,9 @@ pub fn evaluate_groups(
                 let trial_seed = seed.wrapping_add(g as u64 * u64::from(trials) + u64::from(k));
                 env.reset(Some(trial_seed), &mut obs)
                     .with_context(|| format!("group {} trial {k}: reset", g + 1))?;
+                agent.noise_rng = Stream::new(trial_seed, streams::EVAL_NOISE);
                 loop {
-                    agent.act(&obs, true, &mut action);
+                    agent.act(&obs, deterministic, &mut action);
                     env.action_spec().unscale(&action, &mut env_action);
                     let t = env
                         .step(&env_action, &mut obs)
@@ -156,6 +162,7 @@ pub fn evaluate_groups(
     })();
     env.set_start_distribution(original);
     env.set_evaluation(false);
+    agent.noise_rng = training_noise;
     outcome?;
     Ok(results)
 }
@@ -187,6 +194,7 @@ pub struct EvalReport {
     pub checkpoint_steps: u64,
     pub trials_per_group: u32,
     pub eval_seed: u64,
+    pub policy: EvalPolicy,
     pub dmp: DmpSource,
     pub groups: Vec<GroupResult>,
 }
@@ -214,7 +222,7 @@ impl EvalReport {
         };
         let _ = writeln!(
             s,
-            "Checkpoint `{}` ({} training steps{}); deterministic policy, {} trials per start-pose \
+            "Checkpoint `{}` ({} training steps{}); {} policy, {} trials per start-pose \
              group, seed {}; DMP parameters: {dmp}.\n",
             self.checkpoint.display(),
             self.checkpoint_steps,
@@ -225,6 +233,7 @@ impl EvalReport {
             } else {
                 ""
             },
+            self.policy.name(),
             self.trials_per_group,
             self.eval_seed
         );
@@ -331,12 +340,13 @@ pub fn choose_checkpoint(run: &Path, choice: &CheckpointChoice) -> anyhow::Resul
 /// `config.toml` and `controller.toml`, rebuilds the environment and IL agent with
 /// [`build_insertion_env`] (the run's `env`: an `ipc` run is evaluated through its daemon, which
 /// must be running), loads the checkpoint (which restores Algorithm 1's state) and runs
-/// [`evaluate_groups`].
+/// [`evaluate_groups`] with `policy`.
 pub fn evaluate_run(
     run: &Path,
     choice: &CheckpointChoice,
     trials: u32,
     seed: u64,
+    policy: EvalPolicy,
 ) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
     let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
@@ -357,7 +367,7 @@ pub fn evaluate_run(
     } else {
         DmpSource::DeterministicAction
     };
-    let groups = evaluate_groups(&mut trainer.agent, &mut trainer.env, trials, seed)?;
+    let groups = evaluate_groups(&mut trainer.agent, &mut trainer.env, trials, seed, policy)?;
     Ok(EvalReport {
         task: cfg.task.clone(),
         method: method_name(cfg.method).to_owned(),
@@ -369,6 +379,7 @@ pub fn evaluate_run(
         checkpoint_steps: trainer.counters.steps,
         trials_per_group: trials,
         eval_seed: seed,
+        policy,
         dmp,
         groups,
     })

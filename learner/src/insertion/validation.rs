@@ -1,7 +1,8 @@
 //! Validation checks that choose a run's best checkpoint (`[validation]`; docs/learning.md,
 //! "Best checkpoint").
 //!
-//! A check runs the deterministic policy on a fixed set of validation start poses, split evenly
+//! A check runs the policy (deterministic, or stochastic with `policy = "stochastic"`, as
+//! `learner eval --policy` does) on a fixed set of validation start poses, split evenly
 //! over [`super::eval::start_groups`] as `learner eval` splits its trials, on a simulator of its
 //! own: the training environment's simulator, and with it every training episode, is untouched,
 //! so a run with validation is the run without it but for which policy lands in `best/`.
@@ -177,6 +178,7 @@ impl Validation {
             &mut self.env,
             self.cfg.trials_per_group(),
             self.cfg.seed,
+            self.cfg.policy,
         )
         .context("validation check")?;
         let mut checked = summarise(row, &groups, started.elapsed().as_secs_f64());

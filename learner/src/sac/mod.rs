@@ -40,6 +40,9 @@ pub(crate) mod streams {
     pub const NOISE: u64 = 1;
     pub const SAMPLE: u64 = 2;
     pub const EXPLORE: u64 = 3;
+    /// The policy noise of a stochastic evaluation trial (seeded by the trial's seed), apart from
+    /// training's `NOISE` so that an evaluation inside a run leaves training's draws alone.
+    pub const EVAL_NOISE: u64 = 4;
 }
 
 /// The device a config asks for: CUDA device 0 when `cuda` is set and CUDA is available.

@@ -94,6 +94,26 @@ pub struct LearnerConfig {
     pub validation: ValidationConfig,
 }
 
+/// Which actions an evaluation of the policy takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalPolicy {
+    /// tanh(mu): the policy's mean action (Stable-Baselines3's `deterministic=True`).
+    #[default]
+    Deterministic,
+    /// Actions drawn from the policy, as in training, with noise seeded by each trial's seed.
+    Stochastic,
+}
+
+impl EvalPolicy {
+    pub fn name(self) -> &'static str {
+        match self {
+            EvalPolicy::Deterministic => "deterministic",
+            EvalPolicy::Stochastic => "stochastic",
+        }
+    }
+}
+
 /// How `learner train` chooses the run's best checkpoint (`<run>/best/`, what `learner eval`
 /// evaluates by default). With `episodes = 0` the best is the policy of the best training success
 /// rate over 20 episodes: free, but those are stochastic-policy episodes, and on A2/A3 the policy
@@ -117,6 +137,8 @@ pub struct ValidationConfig {
     /// Seed of the validation start poses: check c's trial k of group g resets with
     /// `seed + g * episodes / 4 + k` (the same poses at every check, so checks compare).
     pub seed: u64,
+    /// The actions of the checks: match `learner eval --policy`.
+    pub policy: EvalPolicy,
 }
 
 impl ValidationConfig {
@@ -138,6 +160,7 @@ impl Default for ValidationConfig {
             min_training_success: 0.5,
             every_episodes: 10,
             seed: 2_000_000,
+            policy: EvalPolicy::Deterministic,
         }
     }
 }
