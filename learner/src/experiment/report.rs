@@ -239,14 +239,16 @@ pub fn collision_table(plan: &Plan, c: &Collected) -> String {
 /// the successful trials, mean over the evaluated seeds.
 pub fn table1(spec: &Spec, plan: &Plan, c: &Collected) -> String {
     let mut s = format!(
-        "Table 1 protocol (`learner eval --checkpoint {}`): {}, deterministic; trials per \
+        "Table 1 protocol (`learner eval --checkpoint {} --policy {}`): {}, {}; trials per \
          start-pose group: {} (trial seeds from {}); success rate as mean (min-max) over the seeds; \
          average steps of the successful trials, mean over the seeds with a success.\n\n",
         spec.eval.checkpoint.name(),
+        spec.eval.policy.name(),
         match spec.eval.checkpoint {
             super::spec::EvalCheckpoint::Last => "the final policy",
-            super::spec::EvalCheckpoint::Best => "each run's best policy by training success",
+            super::spec::EvalCheckpoint::Best => "each run's best policy",
         },
+        spec.eval.policy.name(),
         spec.eval.episodes_per_group,
         spec.eval.seed
     );

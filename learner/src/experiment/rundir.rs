@@ -126,6 +126,9 @@ pub struct EvalData {
     pub checkpoint_is_best: bool,
     pub trials_per_group: u32,
     pub eval_seed: u64,
+    /// Absent in evaluations written before `learner eval --policy`: those were deterministic.
+    #[serde(default)]
+    pub policy: shared::config::EvalPolicy,
     pub groups: Vec<EvalGroup>,
 }
 
@@ -148,6 +151,7 @@ impl EvalData {
         checkpoint
             && self.trials_per_group == eval.episodes_per_group
             && self.eval_seed == eval.seed
+            && self.policy == eval.policy
     }
 }
 
@@ -217,6 +221,7 @@ mod tests {
             checkpoint_is_best,
             trials_per_group: 20,
             eval_seed: 1_000_000,
+            policy: shared::config::EvalPolicy::Deterministic,
             groups: vec![],
         }
     }
@@ -242,6 +247,11 @@ mod tests {
             ..last.clone()
         };
         assert!(!eval_at(30_000, false).matches(30_000, None, &fewer));
+        let stochastic = EvalSpec {
+            policy: shared::config::EvalPolicy::Stochastic,
+            ..last.clone()
+        };
+        assert!(!eval_at(30_000, false).matches(30_000, None, &stochastic));
     }
 
     fn planned(config: LearnerConfig) -> PlannedRun {

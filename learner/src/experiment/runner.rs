@@ -58,6 +58,8 @@ pub fn eval_args(dir: &str, eval: &EvalSpec) -> Vec<String> {
         eval.seed.to_string(),
         "--checkpoint".to_owned(),
         eval.checkpoint.name().to_owned(),
+        "--policy".to_owned(),
+        eval.policy.name().to_owned(),
         "--threads".to_owned(),
         "1".to_owned(),
         "--json".to_owned(),

@@ -137,12 +137,15 @@ pub enum TableKind {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalSpec {
-    /// Deterministic trials per start-pose group (paper: 20).
+    /// Trials per start-pose group (paper: 20).
     pub episodes_per_group: u32,
     pub seed: u64,
     /// Which checkpoint of each run: `last` (the end of training, as the paper evaluates) or
-    /// `best` (the best training success rate, `learner eval --checkpoint best`).
+    /// `best` (the run's best policy, `learner eval --checkpoint best`).
     pub checkpoint: EvalCheckpoint,
+    /// `deterministic` (tanh(mu)) or `stochastic` (the policy as in training): `learner eval
+    /// --policy`.
+    pub policy: shared::config::EvalPolicy,
 }
 
 /// `[eval] checkpoint`.
@@ -168,6 +171,7 @@ impl Default for EvalSpec {
             episodes_per_group: 20,
             seed: 1_000_000,
             checkpoint: EvalCheckpoint::Last,
+            policy: shared::config::EvalPolicy::Deterministic,
         }
     }
 }
@@ -711,6 +715,11 @@ overrides = { demonstrations = 1, modular = { end_to_end = true } }
         let args = super::super::runner::eval_args("runs/x", &s.eval);
         let i = args.iter().position(|a| a == "--checkpoint").unwrap();
         assert_eq!(args[i + 1], "best");
+        assert!(!args.contains(&"stochastic".to_owned()), "{args:?}");
+        let stochastic = spec(&format!("{best}policy = \"stochastic\"\n")).unwrap();
+        let args = super::super::runner::eval_args("runs/x", &stochastic.eval);
+        let i = args.iter().position(|a| a == "--policy").unwrap();
+        assert_eq!(args[i + 1], "stochastic");
         let e = spec(&format!("{SMALL}\n[eval]\ncheckpoint = \"first\"\n"))
             .unwrap_err()
             .to_string();
