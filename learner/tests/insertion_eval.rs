@@ -33,23 +33,28 @@ fn learner(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// Trains a `TINY` run of `steps` steps into `<dir>/run` and returns that directory.
-fn train_tiny(dir: &Path, steps: &str) -> std::path::PathBuf {
-    let cfg = dir.join("learner.toml");
-    std::fs::write(&cfg, TINY).unwrap();
-    let run = dir.join("run");
-    learner(&[
+/// `learner train --config <config> --out <run> --quiet --threads 1` and `extra`; its stdout.
+fn train(config: &Path, run: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
         "train",
         "--config",
-        cfg.to_str().unwrap(),
+        config.to_str().unwrap(),
         "--out",
         run.to_str().unwrap(),
         "--quiet",
         "--threads",
         "1",
-        "--steps",
-        steps,
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    learner(&args)
+}
+
+/// Trains a `TINY` run of `steps` steps into `<dir>/run` and returns that directory.
+fn train_tiny(dir: &Path, steps: &str) -> std::path::PathBuf {
+    let cfg = dir.join("learner.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = dir.join("run");
+    train(&cfg, &run, &["--steps", steps]);
     run
 }
 
@@ -79,32 +84,10 @@ fn tiny_run_trains_resumes_and_evaluates_four_groups() {
     std::fs::write(&cfg, TINY).unwrap();
     let run = dir.path().join("run");
     let run_s = run.to_str().unwrap();
-    let cfg_s = cfg.to_str().unwrap();
-    learner(&[
-        "train",
-        "--config",
-        cfg_s,
-        "--out",
-        run_s,
-        "--quiet",
-        "--threads",
-        "1",
-    ]);
+    train(&cfg, &run, &[]);
     // The final checkpoint is most likely mid-episode; resuming must start a new episode
     // (the environment's snapshot holds Algorithm 1's state, not the simulator's).
-    learner(&[
-        "train",
-        "--config",
-        cfg_s,
-        "--out",
-        run_s,
-        "--quiet",
-        "--threads",
-        "1",
-        "--resume",
-        "--steps",
-        "180",
-    ]);
+    train(&cfg, &run, &["--resume", "--steps", "180"]);
     let stdout = learner(&[
         "eval",
         "--run",
@@ -309,21 +292,7 @@ fn validation_chooses_the_best_checkpoint_without_changing_training() {
     )
     .unwrap();
     let run = dir.path().join("validated");
-    let train = |extra: &[&str]| {
-        let mut args = vec![
-            "train",
-            "--config",
-            validated_cfg.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--quiet",
-            "--threads",
-            "1",
-        ];
-        args.extend_from_slice(extra);
-        learner(&args)
-    };
-    let stdout = train(&["--steps", "400"]);
+    let stdout = train(&validated_cfg, &run, &["--steps", "400"]);
     assert!(stdout.contains("in validation at step"), "{stdout}");
     assert_eq!(
         episodes_without_wall_time(&run),
@@ -382,7 +351,7 @@ fn validation_chooses_the_best_checkpoint_without_changing_training() {
     let mut edited = checks.clone();
     edited.push_str("999,999999,1.0,4,4,1.0,1,1,1,1,0,0.1,true\n");
     std::fs::write(run.join("validation.csv"), edited).unwrap();
-    train(&["--resume", "--steps", "450"]);
+    train(&validated_cfg, &run, &["--resume", "--steps", "450"]);
     let resumed = std::fs::read_to_string(run.join("validation.csv")).unwrap();
     assert!(!resumed.contains("999,999999"), "{resumed}");
     assert!(resumed.starts_with(&checks), "{resumed}");

@@ -26,6 +26,23 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     crate::demos::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Writes `rows` to the CSV file `path` atomically. `header` is written only when there are no
+/// rows: with rows, serde writes the header from the first one.
+pub fn write_csv<T: serde::Serialize>(
+    path: &Path,
+    header: &[&str],
+    rows: &[T],
+) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    if rows.is_empty() {
+        w.write_record(header)?;
+    }
+    for r in rows {
+        w.serialize(r)?;
+    }
+    write_atomic(path, &w.into_inner()?)
+}
+
 /// One row of `episodes.csv`.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeRow {
@@ -223,9 +240,9 @@ impl RunDir {
     }
 
     fn rewrite_csv(&self) -> anyhow::Result<()> {
-        let mut w = csv::Writer::from_writer(Vec::new());
-        if self.rows.is_empty() {
-            w.write_record([
+        write_csv(
+            &self.root.join("episodes.csv"),
+            &[
                 "episode",
                 "end_step",
                 "steps",
@@ -242,12 +259,9 @@ impl RunDir {
                 "critic_loss",
                 "q_value",
                 "prior_deviation",
-            ])?;
-        }
-        for r in &self.rows {
-            w.serialize(r)?;
-        }
-        write_atomic(&self.root.join("episodes.csv"), &w.into_inner()?)
+            ],
+            &self.rows,
+        )
     }
 
     /// Appends a finished episode to the log (and to `episodes.csv`, flushed at once so that a

@@ -12,7 +12,7 @@
 use super::build::build_insertion_env;
 use super::env::InsertionEnv;
 use super::eval::{GroupResult, evaluate_groups};
-use super::run::{EpisodeRow, write_atomic};
+use super::run::{EpisodeRow, write_csv};
 use crate::env::Environment;
 use crate::sac::Trainer;
 use anyhow::Context;
@@ -111,9 +111,9 @@ impl Validation {
     }
 
     fn write(&self) -> anyhow::Result<()> {
-        let mut w = csv::Writer::from_writer(Vec::new());
-        if self.rows.is_empty() {
-            w.write_record([
+        write_csv(
+            &self.path,
+            &[
                 "episode",
                 "end_step",
                 "training_success_rate_20",
@@ -127,12 +127,9 @@ impl Validation {
                 "collisions",
                 "seconds",
                 "best",
-            ])?;
-        }
-        for r in &self.rows {
-            w.serialize(r)?;
-        }
-        write_atomic(&self.path, &w.into_inner()?)
+            ],
+            &self.rows,
+        )
     }
 
     /// The checks so far.
