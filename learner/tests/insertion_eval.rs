@@ -388,3 +388,80 @@ fn a_stochastic_evaluation_is_reproducible_and_named() {
         second.replace("b.md", "a.md")
     );
 }
+
+/// `--trace` writes every trial step by step: a reset row and one row per step, the end on the
+/// last row only, and the ends agree with the table's successes, collisions and steps.
+#[test]
+fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = train_tiny(dir.path(), "150");
+    let (md_path, trace_path) = (dir.path().join("t.md"), dir.path().join("trace.csv"));
+    let stdout = learner(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--episodes-per-group",
+        "2",
+        "--threads",
+        "1",
+        "--out",
+        md_path.to_str().unwrap(),
+        "--trace",
+        trace_path.to_str().unwrap(),
+    ]);
+    assert!(stdout.contains("trace ("), "{stdout}");
+    let md = std::fs::read_to_string(&md_path).unwrap();
+    let mut reader = csv::Reader::from_path(&trace_path).unwrap();
+    let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_owned).collect();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (group, trial, step, end) = (col("group"), col("trial"), col("step"), col("end"));
+    let (goal_mm, kp_pos, s_rz) = (col("goal_mm"), col("kp_pos"), col("s_rz"));
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+
+    // (group, trial) -> (last step, end)
+    let mut trials: Vec<((u32, u32), (u32, String))> = Vec::new();
+    for r in &rows {
+        let key: (u32, u32) = (r[group].parse().unwrap(), r[trial].parse().unwrap());
+        let s: u32 = r[step].parse().unwrap();
+        let goal: f64 = r[goal_mm].parse().unwrap();
+        assert!(goal.is_finite() && goal >= 0.0, "{r:?}");
+        if s == 0 {
+            assert!(trials.last().is_none_or(|(_, (_, e))| !e.is_empty()), "the previous trial ended: {r:?}");
+            assert!(r[kp_pos].is_empty() && r[end].is_empty(), "no action at the reset: {r:?}");
+            trials.push((key, (0, String::new())));
+            continue;
+        }
+        let (k, (last, e)) = trials.last_mut().expect("a reset row first");
+        assert_eq!(*k, key, "rows of one trial stay together");
+        assert!(e.is_empty(), "no row after a trial's end: {r:?}");
+        assert_eq!(s, *last + 1, "steps are consecutive");
+        for c in [kp_pos, s_rz] {
+            let a: f64 = r[c].parse().unwrap();
+            assert!((-1.0..=1.0).contains(&a), "{r:?}");
+        }
+        *last = s;
+        *e = r[end].to_owned();
+    }
+    assert_eq!(trials.len(), 8, "2 trials in each of 4 groups");
+    for (g, (rate, mean_steps, n)) in group_rows(&md).into_iter().enumerate() {
+        let mine: Vec<&(u32, String)> = trials
+            .iter()
+            .filter(|((tg, _), _)| *tg == g as u32 + 1)
+            .map(|(_, v)| v)
+            .collect();
+        assert_eq!(mine.len() as u32, n);
+        let successes: Vec<u32> = mine.iter().filter(|(_, e)| e == "success").map(|(s, _)| *s).collect();
+        assert_eq!(successes.len() as f64 / f64::from(n), rate, "group {}: {md}", g + 1);
+        if let Some(m) = mean_steps {
+            let mine = successes.iter().sum::<u32>() as f64 / successes.len() as f64;
+            assert!((mine - m).abs() < 0.051, "group {}: {mine} vs {m}", g + 1);
+        }
+        for (_, e) in &mine {
+            assert!(["success", "collision", "time_limit"].contains(&e.as_str()), "{e}");
+        }
+    }
+    let collisions = trials.iter().filter(|(_, (_, e))| e == "collision").count();
+    let all = md.lines().find(|l| l.starts_with("| all |")).unwrap();
+    let table_collisions: usize = all.split('|').map(str::trim).nth(7).unwrap().parse().unwrap();
+    assert_eq!(collisions, table_collisions, "{md}");
+}

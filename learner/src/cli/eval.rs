@@ -1,7 +1,8 @@
 //! `learner eval`: the paper's Table 1 protocol on a training run's best (or newest) checkpoint.
 
 use crate::insertion::eval::{CheckpointChoice, evaluate_run};
-use crate::insertion::run::write_atomic;
+use crate::insertion::run::{write_atomic, write_csv};
+use crate::insertion::trace::TRACE_HEADER;
 use crate::sac::train::{default_threads, tune_allocator};
 use clap::Args;
 use shared::config::EvalPolicy;
@@ -34,6 +35,10 @@ pub struct EvalArgs {
     /// read by `learner experiment`).
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Also write every trial step by step as CSV: state in mm, N and deg, and the 14 controller
+    /// dimensions of each action (columns in docs/learning.md, "Evaluation traces").
+    #[arg(long, value_name = "FILE")]
+    pub trace: Option<PathBuf>,
     /// libtorch threads (default: the cores minus the current load average, at least 1).
     #[arg(long)]
     pub threads: Option<i32>,
@@ -56,12 +61,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .checkpoint
         .as_deref()
         .map_or(CheckpointChoice::BestOrLast, CheckpointChoice::parse);
+    let mut trace = args.trace.as_ref().map(|_| Vec::new());
     let report = evaluate_run(
         &args.run,
         &choice,
         args.episodes_per_group,
         args.seed,
         args.policy,
+        trace.as_mut(),
     )?;
     let md = report.markdown();
     let out = args.out.unwrap_or_else(|| args.run.join("eval.md"));
@@ -69,7 +76,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if let Some(json) = &args.json {
         write_atomic(json, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
+    if let (Some(path), Some(rows)) = (&args.trace, &trace) {
+        write_csv(path, &TRACE_HEADER, rows)?;
+    }
     print!("{md}");
     println!("\nwritten to {}", out.display());
+    if let Some(path) = &args.trace {
+        println!("trace ({} rows) written to {}", trace.map_or(0, |r| r.len()), path.display());
+    }
     Ok(())
 }

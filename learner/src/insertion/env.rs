@@ -84,6 +84,19 @@ pub struct EpisodeSummary {
     pub final_distance: f64,
 }
 
+/// The state after the last step in physical units (base frame), for evaluation traces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepState {
+    /// Goal minus TCP: translation (m) and rotation vector (rad).
+    pub goal_error: [f64; 6],
+    /// The subgoal the controller tracked minus TCP, as `goal_error`.
+    pub subgoal_error: [f64; 6],
+    /// TCP twist (m/s, rad/s).
+    pub twist: [f64; 6],
+    /// Measured wrench, environment on tool (N, Nm).
+    pub wrench: [f64; 6],
+}
+
 /// The action (in [-1, 1]) of the nominal controller for an action space of `dim` dimensions:
 /// zero motion offset, the base gains, selection matrix `selection` (1 = position control), DMP
 /// parameters 0.
@@ -168,6 +181,17 @@ impl InsertionCore {
 
     pub(crate) fn last_terms(&self) -> Option<&RewardTerms> {
         self.last_terms.as_ref()
+    }
+
+    pub(crate) fn step_state(&self) -> StepState {
+        let o = &self.last_obs;
+        let pose = Pose::from_array(o.pose).unwrap_or(self.goal);
+        StepState {
+            goal_error: pose.error_to(&self.goal),
+            subgoal_error: pose.error_to(&self.subgoal),
+            twist: o.twist,
+            wrench: o.wrench,
+        }
     }
 
     /// Counts a new episode and returns its id (the controller's episode id).
@@ -448,6 +472,11 @@ impl LocalInsertionEnv {
         self.core.last_terms()
     }
 
+    /// The state the last reset or step left, in physical units.
+    pub fn step_state(&self) -> StepState {
+        self.core.step_state()
+    }
+
     /// Episodes started so far (the controller's episode id of the current one).
     pub fn episodes(&self) -> u64 {
         self.core.episode
@@ -595,6 +624,10 @@ impl InsertionEnv {
     }
     pub fn last_reward_terms(&self) -> Option<&RewardTerms> {
         both!(self, e => e.last_reward_terms())
+    }
+    /// See [`LocalInsertionEnv::step_state`].
+    pub fn step_state(&self) -> StepState {
+        both!(self, e => e.step_state())
     }
     pub fn episodes(&self) -> u64 {
         both!(self, e => e.episodes())

@@ -20,6 +20,7 @@ use super::build::{build_insertion_env, method_name};
 use super::env::{EpisodeEnd, InsertionEnv};
 use super::modular::DMP_PARAMS;
 use super::run::BestCheckpoint;
+use super::trace::{TraceRow, TrialId};
 use crate::env::Environment;
 use crate::sac::rng::Stream;
 use crate::sac::{Sac, Trainer, checkpoint, streams};
@@ -103,13 +104,15 @@ impl GroupResult {
 /// Runs the protocol with `agent` on `env`: `trials` episodes per group of [`start_groups`] of
 /// the env's task, with the actions `policy` says (a stochastic trial's noise is seeded by the
 /// trial's seed, from a stream of its own). The env's start distribution and evaluation mode, and
-/// the agent's training noise stream, are restored afterwards.
+/// the agent's training noise stream, are restored afterwards. With `trace`, every trial's reset
+/// and steps are appended to it ([`super::trace`]).
 pub fn evaluate_groups(
     agent: &mut Sac,
     env: &mut InsertionEnv,
     trials: u32,
     seed: u64,
     policy: EvalPolicy,
+    mut trace: Option<&mut Vec<TraceRow>>,
 ) -> anyhow::Result<Vec<GroupResult>> {
     let deterministic = policy == EvalPolicy::Deterministic;
     let training_noise = agent.noise_rng.clone();
@@ -128,13 +131,33 @@ pub fn evaluate_groups(
                 env.reset(Some(trial_seed), &mut obs)
                     .with_context(|| format!("group {} trial {k}: reset", g + 1))?;
                 agent.noise_rng = Stream::new(trial_seed, streams::EVAL_NOISE);
-                loop {
+                let id = TrialId {
+                    group: g as u32 + 1,
+                    trial: k + 1,
+                    seed: trial_seed,
+                };
+                if let Some(rows) = trace.as_deref_mut() {
+                    rows.push(TraceRow::new(id, 0, &env.step_state(), None, 0.0, None));
+                }
+                for step in 1.. {
                     agent.act(&obs, deterministic, &mut action);
                     env.action_spec().unscale(&action, &mut env_action);
                     let t = env
                         .step(&env_action, &mut obs)
                         .with_context(|| format!("group {} trial {k}: step", g + 1))?;
-                    if t.terminated || t.truncated {
+                    let done = t.terminated || t.truncated;
+                    if let Some(rows) = trace.as_deref_mut() {
+                        let end = env.last_episode().filter(|_| done).map(|s| s.end);
+                        rows.push(TraceRow::new(
+                            id,
+                            step,
+                            &env.step_state(),
+                            Some(&env_action),
+                            t.reward,
+                            end,
+                        ));
+                    }
+                    if done {
                         break;
                     }
                 }
@@ -340,13 +363,14 @@ pub fn choose_checkpoint(run: &Path, choice: &CheckpointChoice) -> anyhow::Resul
 /// `config.toml` and `controller.toml`, rebuilds the environment and IL agent with
 /// [`build_insertion_env`] (the run's `env`: an `ipc` run is evaluated through its daemon, which
 /// must be running), loads the checkpoint (which restores Algorithm 1's state) and runs
-/// [`evaluate_groups`] with `policy`.
+/// [`evaluate_groups`] with `policy`, tracing the trials into `trace` if given.
 pub fn evaluate_run(
     run: &Path,
     choice: &CheckpointChoice,
     trials: u32,
     seed: u64,
     policy: EvalPolicy,
+    trace: Option<&mut Vec<TraceRow>>,
 ) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
     let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
@@ -367,7 +391,14 @@ pub fn evaluate_run(
     } else {
         DmpSource::DeterministicAction
     };
-    let groups = evaluate_groups(&mut trainer.agent, &mut trainer.env, trials, seed, policy)?;
+    let groups = evaluate_groups(
+        &mut trainer.agent,
+        &mut trainer.env,
+        trials,
+        seed,
+        policy,
+        trace,
+    )?;
     Ok(EvalReport {
         task: cfg.task.clone(),
         method: method_name(cfg.method).to_owned(),

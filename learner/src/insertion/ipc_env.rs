@@ -33,7 +33,7 @@
 //! Refusals, checked at connection through the daemon's `info` service: no daemon for the
 //! instance, a daemon simulating another task, lockstep on a robot-paced backend (UR3e).
 
-use super::env::{EpisodeSummary, InsertionCore, nominal_action};
+use super::env::{EpisodeSummary, InsertionCore, StepState, nominal_action};
 use super::modular::ModularLearning;
 use super::reward::RewardTerms;
 use super::subgoal::SubgoalPolicy;
@@ -157,6 +157,11 @@ impl IpcInsertionEnv {
 
     pub fn last_reward_terms(&self) -> Option<&RewardTerms> {
         self.core.last_terms()
+    }
+
+    /// The state the last reset or step left, in physical units.
+    pub fn step_state(&self) -> StepState {
+        self.core.step_state()
     }
 
     /// Episodes started so far (the controller's episode id of the current one).

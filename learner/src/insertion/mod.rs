@@ -14,4 +14,5 @@ pub mod modular;
 pub mod reward;
 pub mod run;
 pub mod subgoal;
+pub mod trace;
 pub mod validation;

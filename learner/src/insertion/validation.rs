@@ -176,6 +176,7 @@ impl Validation {
             self.cfg.trials_per_group(),
             self.cfg.seed,
             self.cfg.policy,
+            None,
         )
         .context("validation check")?;
         let mut checked = summarise(row, &groups, started.elapsed().as_secs_f64());
