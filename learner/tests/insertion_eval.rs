@@ -141,16 +141,29 @@ fn tiny_run_trains_resumes_and_evaluates_four_groups() {
     assert!(!dir.path().join(".table.md.tmp").exists());
 }
 
-/// Once 20 episodes are logged the run keeps its best policy by training success under `best/`;
+/// Once 20 episodes are logged, and until a validation check runs, the run keeps its best policy
+/// by training success under `best/`;
 /// `learner eval` evaluates it by default and the end of training with `--checkpoint last`.
 #[test]
 fn the_best_checkpoint_is_kept_and_evaluated_by_default() {
     let dir = tempfile::tempdir().unwrap();
-    // `none` on l-a2 collides within a few steps: 400 steps are more than 20 episodes.
+    // `none` on l-a2 collides within a few steps: 400 steps are more than 20 episodes. Default
+    // validation checks wait for a training window of 50 %, which this run never reaches, so its
+    // best stays the best training window's.
     let run = train_tiny(dir.path(), "400");
     let run_s = run.to_str().unwrap();
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        summary["best_chosen_by"], "training_success_rate_20",
+        "{summary}"
+    );
+    assert_eq!(summary["validation_checks"].as_u64(), Some(0), "{summary}");
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        config.contains("[validation]\nepisodes = 20"),
+        "on by default: {config}"
+    );
     let best_step = summary["best_step"].as_u64().expect("a best checkpoint");
     assert!(best_step <= 400, "{summary}");
     let best_dirs: Vec<_> = std::fs::read_dir(run.join("best"))
@@ -412,7 +425,12 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
     assert!(stdout.contains("trace ("), "{stdout}");
     let md = std::fs::read_to_string(&md_path).unwrap();
     let mut reader = csv::Reader::from_path(&trace_path).unwrap();
-    let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_owned).collect();
+    let header: Vec<String> = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .map(str::to_owned)
+        .collect();
     let col = |name: &str| header.iter().position(|h| h == name).unwrap();
     let (group, trial, step, end) = (col("group"), col("trial"), col("step"), col("end"));
     let (goal_mm, kp_pos, s_rz) = (col("goal_mm"), col("kp_pos"), col("s_rz"));
@@ -426,8 +444,14 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
         let goal: f64 = r[goal_mm].parse().unwrap();
         assert!(goal.is_finite() && goal >= 0.0, "{r:?}");
         if s == 0 {
-            assert!(trials.last().is_none_or(|(_, (_, e))| !e.is_empty()), "the previous trial ended: {r:?}");
-            assert!(r[kp_pos].is_empty() && r[end].is_empty(), "no action at the reset: {r:?}");
+            assert!(
+                trials.last().is_none_or(|(_, (_, e))| !e.is_empty()),
+                "the previous trial ended: {r:?}"
+            );
+            assert!(
+                r[kp_pos].is_empty() && r[end].is_empty(),
+                "no action at the reset: {r:?}"
+            );
             trials.push((key, (0, String::new())));
             continue;
         }
@@ -450,18 +474,36 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
             .map(|(_, v)| v)
             .collect();
         assert_eq!(mine.len() as u32, n);
-        let successes: Vec<u32> = mine.iter().filter(|(_, e)| e == "success").map(|(s, _)| *s).collect();
-        assert_eq!(successes.len() as f64 / f64::from(n), rate, "group {}: {md}", g + 1);
+        let successes: Vec<u32> = mine
+            .iter()
+            .filter(|(_, e)| e == "success")
+            .map(|(s, _)| *s)
+            .collect();
+        assert_eq!(
+            successes.len() as f64 / f64::from(n),
+            rate,
+            "group {}: {md}",
+            g + 1
+        );
         if let Some(m) = mean_steps {
             let mine = successes.iter().sum::<u32>() as f64 / successes.len() as f64;
             assert!((mine - m).abs() < 0.051, "group {}: {mine} vs {m}", g + 1);
         }
         for (_, e) in &mine {
-            assert!(["success", "collision", "time_limit"].contains(&e.as_str()), "{e}");
+            assert!(
+                ["success", "collision", "time_limit"].contains(&e.as_str()),
+                "{e}"
+            );
         }
     }
     let collisions = trials.iter().filter(|(_, (_, e))| e == "collision").count();
     let all = md.lines().find(|l| l.starts_with("| all |")).unwrap();
-    let table_collisions: usize = all.split('|').map(str::trim).nth(7).unwrap().parse().unwrap();
+    let table_collisions: usize = all
+        .split('|')
+        .map(str::trim)
+        .nth(7)
+        .unwrap()
+        .parse()
+        .unwrap();
     assert_eq!(collisions, table_collisions, "{md}");
 }

@@ -82,7 +82,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     print!("{md}");
     println!("\nwritten to {}", out.display());
     if let Some(path) = &args.trace {
-        println!("trace ({} rows) written to {}", trace.map_or(0, |r| r.len()), path.display());
+        println!(
+            "trace ({} rows) written to {}",
+            trace.map_or(0, |r| r.len()),
+            path.display()
+        );
     }
     Ok(())
 }

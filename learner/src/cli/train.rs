@@ -139,9 +139,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     }
     let mut run = RunDir::open(&out, Some(trainer.counters.episodes))?;
     let mut validation = Validation::open(&cfg, &controller_cfg, &out, trainer.counters.steps)?;
+    // Until the first validation check the best policy is the best training window's; from the
+    // first check on, validation's (the first check replaces it whatever its score: the two
+    // scores are not comparable).
     let mut best = match &validation {
-        Some(v) => BestCheckpoint::open_scored(&out, &v.scores(), trainer.counters.steps)?,
-        None => BestCheckpoint::open(&out, &run.rows, trainer.counters.steps)?,
+        Some(v) if v.has_checked() => {
+            BestCheckpoint::open_scored(&out, &v.scores(), trainer.counters.steps)?
+        }
+        _ => BestCheckpoint::open(&out, &run.rows, trainer.counters.steps)?,
     };
     write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
     write_atomic(
@@ -223,7 +228,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             match validation.as_mut() {
                 Some(v) if v.due(row) => {
                     let row = row.clone();
-                    let check = v.check(&mut trainer, &row, |rate| best.beats(rate))?;
+                    let first = !v.has_checked();
+                    let check = v.check(&mut trainer, &row, |rate| first || best.beats(rate))?;
                     let (rate, is_best) = (check.success_rate, check.best);
                     let line = format!(
                         "validation after episode {} (training {:.0}%): {}/{} [{} {} {} {}]{}",
@@ -246,8 +252,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                         best.save(&trainer, rate)?;
                     }
                 }
-                Some(_) => {}
-                None => {
+                Some(v) if v.has_checked() => {}
+                _ => {
                     if best.improves(row) {
                         let rate = row.success_rate_20;
                         best.save(&trainer, rate)?;
@@ -282,6 +288,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let converged = metrics::steps_to_converge(run.records());
     let collision = metrics::collision_percentage(run.records());
     let success = metrics::recent_success_rate(run.records(), metrics::CONVERGENCE_WINDOW);
+    let validated = validation.as_ref().is_some_and(Validation::has_checked);
     let summary = serde_json::json!({
         "task": task.name,
         "method": method_name(cfg.method),
@@ -297,16 +304,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "checkpoint": dir.display().to_string(),
         "best_checkpoint": best.dir()?.map(|d| d.display().to_string()),
         "best_step": best.best().map(|(step, _)| step),
-        "best_chosen_by": if validation.is_some() { "validation" } else { "training_success_rate_20" },
-        "best_success_rate_20": best.best().and_then(|(step, rate)| match &validation {
-            Some(_) => run
-                .rows
-                .iter()
-                .find(|r| r.end_step == step)
-                .map(|r| r.success_rate_20),
-            None => Some(rate),
+        "best_chosen_by": if validated { "validation" } else { "training_success_rate_20" },
+        "best_success_rate_20": best.best().and_then(|(step, rate)| if validated {
+            run.rows.iter().find(|r| r.end_step == step).map(|r| r.success_rate_20)
+        } else {
+            Some(rate)
         }),
-        "best_validation_success_rate": validation.as_ref().and(best.best().map(|(_, rate)| rate)),
+        "best_validation_success_rate": best.best().filter(|_| validated).map(|(_, rate)| rate),
         "validation_checks": validation.as_ref().map(|v| v.rows().len()),
     });
     write_atomic(
@@ -322,7 +326,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         converged.map_or("not reached".to_owned(), |s| s.to_string())
     );
     if let Some((step, rate)) = best.best() {
-        let by = if validation.is_some() {
+        let by = if validated {
             "in validation"
         } else {
             "over 20 training episodes"

@@ -405,8 +405,7 @@ pub fn evaluate_run(
         seed: cfg.seed,
         checkpoint: dir,
         checkpoint_is_best: is_best,
-        best_by_validation: cfg.validation.episodes > 0
-            && cfg.env == shared::config::EnvKind::Local,
+        best_by_validation: super::validation::Validation::chose_best(run)?,
         checkpoint_steps: trainer.counters.steps,
         trials_per_group: trials,
         eval_seed: seed,

@@ -220,7 +220,14 @@ mod tests {
         let mut action = vec![0.0f32; CONTROLLER_ACTION_DIM + 12];
         action[6] = 0.5;
         action[13] = 1.5; // out of range: the environment clamps it, and so does the trace
-        let last = TraceRow::new(id, 9, &state, Some(&action), -1.0, Some(EpisodeEnd::TimeLimit));
+        let last = TraceRow::new(
+            id,
+            9,
+            &state,
+            Some(&action),
+            -1.0,
+            Some(EpisodeEnd::TimeLimit),
+        );
         assert_eq!(last.kp_pos, Some(0.5));
         assert_eq!(last.s_rz, Some(1.0));
         assert_eq!(last.end, "time_limit");

@@ -47,7 +47,11 @@ pub struct ValidationRow {
 /// The validation of a training run: its own environment and its log.
 pub struct Validation {
     cfg: ValidationConfig,
-    env: InsertionEnv,
+    /// Built at the first check (the IL agent trains its skill policy, seconds), so a run that
+    /// never reaches a check pays nothing.
+    env: Option<InsertionEnv>,
+    run_cfg: LearnerConfig,
+    controller_cfg: ControllerConfig,
     path: PathBuf,
     rows: Vec<ValidationRow>,
 }
@@ -56,7 +60,7 @@ impl Validation {
     /// The validation of the run in `run_root` that continues from `resumed_steps` (0 for a fresh
     /// run), or `None` when `cfg.validation` is off. Checks logged after `resumed_steps` belong to
     /// training the resume dropped and are removed from the log. An `ipc` run is not validated
-    /// (it would need a second controller-rt): a warning says so and the best checkpoint is
+    /// (it would need a second controller-rt): a note says so and the best checkpoint is
     /// chosen by training success.
     pub fn open(
         cfg: &LearnerConfig,
@@ -69,8 +73,8 @@ impl Validation {
         }
         if cfg.env == EnvKind::Ipc {
             eprintln!(
-                "warning: [validation] needs a second environment, which `env = \"ipc\"` does not \
-                 have; the best checkpoint is chosen by training success"
+                "note: validation checks need a second environment, which `env = \"ipc\"` does \
+                 not have; the best checkpoint is chosen by training success"
             );
             return Ok(None);
         }
@@ -79,11 +83,11 @@ impl Validation {
             .into_iter()
             .filter(|r| r.end_step <= resumed_steps)
             .collect();
-        let env = build_insertion_env(cfg, controller_cfg)
-            .context("building the validation environment")?;
         let validation = Self {
             cfg: cfg.validation.clone(),
-            env,
+            env: None,
+            run_cfg: cfg.clone(),
+            controller_cfg: controller_cfg.clone(),
             path,
             rows,
         };
@@ -137,6 +141,18 @@ impl Validation {
         &self.rows
     }
 
+    /// True once a check ran: from then on the run's best checkpoint is validation's (before, it
+    /// is the best training window's).
+    pub fn has_checked(&self) -> bool {
+        !self.rows.is_empty()
+    }
+
+    /// True if the run in `run_root` chose its best checkpoint by validation: its
+    /// `validation.csv` logs at least one check.
+    pub fn chose_best(run_root: &Path) -> anyhow::Result<bool> {
+        Ok(!Self::read(&Self::path_of(run_root))?.is_empty())
+    }
+
     /// (step, validation success rate) of every check, what [`super::run::BestCheckpoint`]
     /// ranks.
     pub fn scores(&self) -> Vec<(u64, f64)> {
@@ -167,12 +183,18 @@ impl Validation {
             .env
             .snapshot()
             .context("the training environment has no Algorithm 1 state to copy")?;
-        self.env
-            .restore(&state)
+        let env = match &mut self.env {
+            Some(env) => env,
+            None => self.env.insert(
+                build_insertion_env(&self.run_cfg, &self.controller_cfg)
+                    .context("building the validation environment")?,
+            ),
+        };
+        env.restore(&state)
             .context("copying Algorithm 1's state into the validation environment")?;
         let groups = evaluate_groups(
             &mut trainer.agent,
-            &mut self.env,
+            env,
             self.cfg.trials_per_group(),
             self.cfg.seed,
             self.cfg.policy,

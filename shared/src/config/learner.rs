@@ -87,10 +87,10 @@ pub struct LearnerConfig {
     pub exploration: ExplorationConfig,
     /// How `env = "ipc"` talks to controller-rt.
     pub ipc: IpcConfig,
-    /// Validation episodes that choose the best checkpoint (off by default; left out of the
-    /// serialised config while off, so run directories made before it existed keep their
-    /// identity).
-    #[serde(skip_serializing_if = "ValidationConfig::is_off")]
+    /// Validation episodes that choose the best checkpoint (20 by default; `episodes = 0` turns
+    /// them off). A config written before the table existed reads as the default, so such a run
+    /// directory's `config.toml` says validation although its run had none: its `validation.csv`
+    /// (absent) is what says how its best checkpoint was chosen.
     pub validation: ValidationConfig,
 }
 
@@ -117,12 +117,13 @@ impl EvalPolicy {
 /// How `learner train` chooses the run's best checkpoint (`<run>/best/`, what `learner eval`
 /// evaluates by default). With `episodes = 0` the best is the policy of the best training success
 /// rate over 20 episodes: free, but those are stochastic-policy episodes, and on A2/A3 the policy
-/// they choose evaluates below them (docs/RESULTS.md). With `episodes > 0` the deterministic
-/// policy is run on `episodes` validation episodes, split evenly over `learner eval`'s four
-/// start-pose groups, on a second simulator whose start poses come from `seed` (not `learner
-/// eval`'s, so the evaluation stays a held-out test), and the best is the policy of the most
-/// validation successes (Stable-Baselines3's `EvalCallback`). Validation does not touch the
-/// training episodes: a run is the same with it as without, but for `best/`.
+/// they choose evaluates below them (docs/RESULTS.md). With `episodes > 0` (the default, 20) the
+/// deterministic policy is run on `episodes` validation episodes, split evenly over `learner
+/// eval`'s four start-pose groups, on a second simulator whose start poses come from `seed` (not
+/// `learner eval`'s, so the evaluation stays a held-out test), and from the first check on the
+/// best is the policy of the most validation successes (Stable-Baselines3's `EvalCallback`);
+/// before it, the best training window's. Validation does not touch the training episodes: a
+/// run is the same with it as without, but for `best/`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ValidationConfig {
@@ -142,11 +143,6 @@ pub struct ValidationConfig {
 }
 
 impl ValidationConfig {
-    /// True when validation is off (`episodes = 0`) and every other field is the default.
-    pub fn is_off(&self) -> bool {
-        *self == Self::default()
-    }
-
     /// Trials per start-pose group of one check.
     pub fn trials_per_group(&self) -> u32 {
         self.episodes / 4
@@ -156,7 +152,7 @@ impl ValidationConfig {
 impl Default for ValidationConfig {
     fn default() -> Self {
         Self {
-            episodes: 0,
+            episodes: 20,
             min_training_success: 0.5,
             every_episodes: 10,
             seed: 2_000_000,

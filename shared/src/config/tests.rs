@@ -127,7 +127,7 @@ fn n_step_is_validated_and_serialised_only_when_it_differs_from_one() {
 }
 
 #[test]
-fn validation_is_checked_and_serialised_only_when_it_is_on() {
+fn validation_is_checked_on_by_default_and_serialised() {
     let e = err::<LearnerConfig>("task = \"l-a3\"\n[validation]\nepisodes = 10\n");
     assert_eq!(e.field.as_deref(), Some("validation.episodes"), "{e}");
     assert_eq!(e.location.map(|l| l.0), Some(3), "{e}");
@@ -137,16 +137,18 @@ fn validation_is_checked_and_serialised_only_when_it_is_on() {
         Some("validation.min_training_success"),
         "{e}"
     );
-    // Off, the table is absent: resolved configs from before it existed stay equal.
-    let off = toml::to_string(&LearnerConfig::default()).unwrap();
-    assert!(!off.contains("[validation]"), "{off}");
-    let on: LearnerConfig = parse("[validation]\nepisodes = 20\n", "l.toml").unwrap();
-    assert_eq!(on.validation.trials_per_group(), 5);
-    let text = toml::to_string(&on).unwrap();
+    // On by default (20 episodes, 5 per group), and written out either way, so a run
+    // directory's config.toml says which.
+    let default = LearnerConfig::default();
+    assert_eq!(default.validation.trials_per_group(), 5);
+    let text = toml::to_string(&default).unwrap();
     assert!(
         text.contains("[validation]") && text.contains("episodes = 20"),
         "{text}"
     );
+    let off: LearnerConfig = parse("[validation]\nepisodes = 0\n", "l.toml").unwrap();
+    let text = toml::to_string(&off).unwrap();
+    assert!(text.contains("episodes = 0"), "{text}");
     let back: LearnerConfig = parse(&text, "l.toml").unwrap();
-    assert_eq!(back, on);
+    assert_eq!(back, off);
 }
