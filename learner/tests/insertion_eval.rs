@@ -423,6 +423,12 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
         trace_path.to_str().unwrap(),
     ]);
     assert!(stdout.contains("trace ("), "{stdout}");
+    // The plot next to it: a complete PNG of the three panels.
+    let png = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(dir.path().join("trace.png")).unwrap(),
+    ));
+    let info = png.read_info().unwrap();
+    assert_eq!((info.info().width, info.info().height), (1000, 1100));
     let md = std::fs::read_to_string(&md_path).unwrap();
     let mut reader = csv::Reader::from_path(&trace_path).unwrap();
     let header: Vec<String> = reader

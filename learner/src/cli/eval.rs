@@ -36,7 +36,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// Also write every trial step by step as CSV: state in mm, N and deg, and the 14 controller
-    /// dimensions of each action (columns in docs/learning.md, "Evaluation traces").
+    /// dimensions of each action (columns in docs/learning.md, "Evaluation traces"); and a plot
+    /// of it next to it (the same name, `.png`).
     #[arg(long, value_name = "FILE")]
     pub trace: Option<PathBuf>,
     /// libtorch threads (default: the cores minus the current load average, at least 1).
@@ -61,6 +62,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .checkpoint
         .as_deref()
         .map_or(CheckpointChoice::BestOrLast, CheckpointChoice::parse);
+    if let Some(path) = &args.trace {
+        anyhow::ensure!(
+            path.extension().is_none_or(|e| e != "png"),
+            "--trace {}: the trace is CSV and its plot goes next to it as .png; name it .csv",
+            path.display()
+        );
+    }
     let mut trace = args.trace.as_ref().map(|_| Vec::new());
     let report = evaluate_run(
         &args.run,
@@ -76,16 +84,27 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if let Some(json) = &args.json {
         write_atomic(json, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
-    if let (Some(path), Some(rows)) = (&args.trace, &trace) {
+    let trace_png = args.trace.as_ref().map(|p| p.with_extension("png"));
+    if let (Some(path), Some(png), Some(rows)) = (&args.trace, &trace_png, &trace) {
         write_csv(path, &TRACE_HEADER, rows)?;
+        let title = format!(
+            "{} / {} / seed {}, step {}, {}",
+            report.task,
+            report.method,
+            report.seed,
+            report.checkpoint_steps,
+            report.policy.name()
+        );
+        crate::insertion::trace::plot(png, rows, &title)?;
     }
     print!("{md}");
     println!("\nwritten to {}", out.display());
-    if let Some(path) = &args.trace {
+    if let (Some(path), Some(png)) = (&args.trace, &trace_png) {
         println!(
-            "trace ({} rows) written to {}",
+            "trace ({} rows) written to {} (plot: {})",
             trace.map_or(0, |r| r.len()),
-            path.display()
+            path.display(),
+            png.display()
         );
     }
     Ok(())

@@ -29,7 +29,7 @@ fn color(i: usize) -> RGBColor {
 }
 
 /// Draws into a temporary file next to `path` and renames it, so a reader never sees half a PNG.
-fn draw_atomic(
+pub(crate) fn draw_atomic(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> anyhow::Result<()>,

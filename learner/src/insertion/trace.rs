@@ -17,10 +17,14 @@
 //!   `a_x` .. `a_rz` (motion offset, times the configured maximum twist), `kp_pos`, `kp_force`
 //!   (exponents of the gains' ranges: -1 the lowest gain, 1 the highest), `s_x` .. `s_rz`
 //!   (selection: -1 force control, 1 position control).
+//!
+//! [`plot`] draws a trace: distance, angle and force over the steps of every trial.
 
 use super::env::{EpisodeEnd, StepState};
 use super::run::outcome_name;
+use plotters::prelude::*;
 use shared::messages::CONTROLLER_ACTION_DIM;
+use std::path::Path;
 
 /// One row of an evaluation trace (see the module docs for the columns).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -182,6 +186,76 @@ impl TraceRow {
             s_rz: a(13),
         }
     }
+}
+
+/// The colour of a trial by its end: success green, collision red, time limit grey.
+fn end_colour(end: &str) -> RGBColor {
+    match end {
+        "success" => RGBColor(44, 160, 44),
+        "collision" => RGBColor(214, 39, 40),
+        _ => RGBColor(120, 120, 120),
+    }
+}
+
+/// Draws the trace as a PNG at `path`: three panels over the steps of every trial (distance to
+/// the goal, angle to the goal, force magnitude), each trial one line coloured by its end, so
+/// where trials stall, jam or collide shows at a glance.
+pub fn plot(path: &Path, rows: &[TraceRow], title: &str) -> anyhow::Result<()> {
+    let mut trials: Vec<&[TraceRow]> = Vec::new();
+    let mut start = 0;
+    for i in 1..=rows.len() {
+        if i == rows.len() || rows[i].step == 0 {
+            if i > start {
+                trials.push(&rows[start..i]);
+            }
+            start = i;
+        }
+    }
+    let force = |r: &TraceRow| norm3(&[r.f_x, r.f_y, r.f_z]);
+    let panels: [(&str, &dyn Fn(&TraceRow) -> f64); 3] = [
+        ("distance to goal (mm)", &|r: &TraceRow| r.goal_mm),
+        ("angle to goal (deg)", &|r: &TraceRow| r.goal_deg),
+        ("force |f| (N)", &force),
+    ];
+    let max_step = rows.iter().map(|r| r.step).max().unwrap_or(1).max(1);
+    let count = |e: &str| {
+        trials
+            .iter()
+            .filter(|t| t.last().is_some_and(|r| r.end == e))
+            .count()
+    };
+    let caption = format!(
+        "{title}: {} trials, {} successes (green), {} collisions (red), {} time limits (grey)",
+        trials.len(),
+        count("success"),
+        count("collision"),
+        count("time_limit")
+    );
+    crate::experiment::plots::draw_atomic(path, (1000, 1100), |root| {
+        let root = root.titled(&caption, ("sans-serif", 18))?;
+        let areas = root.split_evenly((3, 1));
+        for (area, (label, value)) in areas.iter().zip(panels) {
+            let top = rows.iter().map(value).fold(1e-3f64, f64::max) * 1.05;
+            let mut chart = ChartBuilder::on(area)
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0u32..max_step, 0.0..top)?;
+            chart
+                .configure_mesh()
+                .x_desc("step (20 Hz)")
+                .y_desc(label)
+                .draw()?;
+            for t in &trials {
+                let colour = end_colour(t.last().map_or("", |r| r.end.as_str()));
+                chart.draw_series(LineSeries::new(
+                    t.iter().map(|r| (r.step, value(r))),
+                    colour.mix(0.45).stroke_width(1),
+                ))?;
+            }
+        }
+        Ok(())
+    })
 }
 
 #[cfg(test)]
