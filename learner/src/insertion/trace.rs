@@ -243,6 +243,7 @@ pub fn plot(path: &Path, rows: &[TraceRow], title: &str) -> anyhow::Result<()> {
                 .build_cartesian_2d(0u32..max_step, 0.0..top)?;
             chart
                 .configure_mesh()
+                .light_line_style(TRANSPARENT)
                 .x_desc("step (20 Hz)")
                 .y_desc(label)
                 .draw()?;
