@@ -238,16 +238,24 @@ pub fn collision_table(plan: &Plan, c: &Collected) -> String {
 /// Table 1: per group and start-pose group, the evaluation's success rate and average steps of
 /// the successful trials, mean over the evaluated seeds.
 pub fn table1(spec: &Spec, plan: &Plan, c: &Collected) -> String {
+    let evaluated: Vec<&super::rundir::EvalData> =
+        c.finished.iter().filter_map(|r| r.eval.as_ref()).collect();
+    let validated = evaluated.iter().filter(|e| e.best_by_validation).count();
+    let policy = match spec.eval.checkpoint {
+        super::spec::EvalCheckpoint::Last => "the final policy".to_owned(),
+        super::spec::EvalCheckpoint::Best => format!(
+            "each run's best policy (chosen by validation checks in {validated} of {} evaluated \
+             runs, by the best 20-episode training window in the others)",
+            evaluated.len()
+        ),
+    };
     let mut s = format!(
         "Table 1 protocol (`learner eval --checkpoint {} --policy {}`): {}, {}; trials per \
          start-pose group: {} (trial seeds from {}); success rate as mean (min-max) over the seeds; \
          average steps of the successful trials, mean over the seeds with a success.\n\n",
         spec.eval.checkpoint.name(),
         spec.eval.policy.name(),
-        match spec.eval.checkpoint {
-            super::spec::EvalCheckpoint::Last => "the final policy",
-            super::spec::EvalCheckpoint::Best => "each run's best policy",
-        },
+        policy,
         spec.eval.policy.name(),
         spec.eval.episodes_per_group,
         spec.eval.seed
@@ -588,5 +596,50 @@ mod tests {
             t.contains("| 0/1 | not converged within 250 | - | - |"),
             "{t}"
         );
+    }
+
+    #[test]
+    fn table_1_says_how_many_best_policies_validation_chose() {
+        let eval = |validated: bool| super::super::rundir::EvalData {
+            checkpoint_steps: 100,
+            checkpoint_is_best: true,
+            trials_per_group: 2,
+            eval_seed: 1_000_000,
+            policy: shared::config::EvalPolicy::Deterministic,
+            best_by_validation: validated,
+            groups: vec![super::super::rundir::EvalGroup {
+                group: super::super::rundir::EvalGroupBounds {
+                    distance_m: [0.025, 0.03],
+                    pitch_deg: [10.0, 20.0],
+                },
+                trials: 2,
+                successes: 1,
+                collisions: 0,
+                mean_success_steps: Some(90.0),
+            }],
+        };
+        let mut a = run_data(0, &["success"; 25], 10);
+        let mut b = run_data(1, &["collision"; 25], 10);
+        a.eval = Some(eval(true));
+        b.eval = Some(eval(false));
+        let plan = Plan {
+            runs: vec![a.run.clone(), b.run.clone()],
+            controller: Default::default(),
+        };
+        let c = Collected {
+            finished: vec![a, b],
+            missing: vec![],
+            planned: 2,
+        };
+        let spec: Spec = toml::from_str(
+            "seeds = [0, 1]\n[[runs]]\ntasks = [\"l-a2\"]\nmethods = [\"admp\"]\n[eval]\ncheckpoint = \"best\"\n",
+        )
+        .unwrap();
+        let t = table1(&spec, &plan, &c);
+        assert!(
+            t.contains("chosen by validation checks in 1 of 2 evaluated runs"),
+            "{t}"
+        );
+        assert!(t.contains("| l-a2 | admp | - | 1 |"), "{t}");
     }
 }

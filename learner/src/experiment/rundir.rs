@@ -129,6 +129,10 @@ pub struct EvalData {
     /// Absent in evaluations written before `learner eval --policy`: those were deterministic.
     #[serde(default)]
     pub policy: shared::config::EvalPolicy,
+    /// The run chose its best checkpoint by validation checks (absent before `[validation]`:
+    /// by the training window).
+    #[serde(default)]
+    pub best_by_validation: bool,
     pub groups: Vec<EvalGroup>,
 }
 
@@ -222,6 +226,7 @@ mod tests {
             trials_per_group: 20,
             eval_seed: 1_000_000,
             policy: shared::config::EvalPolicy::Deterministic,
+            best_by_validation: false,
             groups: vec![],
         }
     }
