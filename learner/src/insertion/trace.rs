@@ -197,6 +197,9 @@ fn end_colour(end: &str) -> RGBColor {
     }
 }
 
+/// What a plot panel draws of a row.
+type Quantity = dyn Fn(&TraceRow) -> f64;
+
 /// Draws the trace as a PNG at `path`: three panels over the steps of every trial (distance to
 /// the goal, angle to the goal, force magnitude), each trial one line coloured by its end, so
 /// where trials stall, jam or collide shows at a glance.
@@ -212,7 +215,7 @@ pub fn plot(path: &Path, rows: &[TraceRow], title: &str) -> anyhow::Result<()> {
         }
     }
     let force = |r: &TraceRow| norm3(&[r.f_x, r.f_y, r.f_z]);
-    let panels: [(&str, &dyn Fn(&TraceRow) -> f64); 3] = [
+    let panels: [(&str, &Quantity); 3] = [
         ("distance to goal (mm)", &|r: &TraceRow| r.goal_mm),
         ("angle to goal (deg)", &|r: &TraceRow| r.goal_deg),
         ("force |f| (N)", &force),
