@@ -49,6 +49,24 @@ fn train(config: &Path, run: &Path, extra: &[&str]) -> String {
     learner(&args)
 }
 
+/// `learner eval --run <run> --episodes-per-group 2 --threads 1 --out <out>` and `extra`; its
+/// stdout.
+fn eval_two_per_group(run: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--episodes-per-group",
+        "2",
+        "--threads",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    learner(&args)
+}
+
 /// Trains a `TINY` run of `steps` steps into `<dir>/run` and returns that directory.
 fn train_tiny(dir: &Path, steps: &str) -> std::path::PathBuf {
     let cfg = dir.join("learner.toml");
@@ -378,19 +396,7 @@ fn a_stochastic_evaluation_is_reproducible_and_named() {
     let run = train_tiny(dir.path(), "150");
     let eval = |out: &str| {
         let out = dir.path().join(out);
-        learner(&[
-            "eval",
-            "--run",
-            run.to_str().unwrap(),
-            "--episodes-per-group",
-            "2",
-            "--threads",
-            "1",
-            "--policy",
-            "stochastic",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        eval_two_per_group(&run, &out, &["--policy", "stochastic"]);
         std::fs::read_to_string(out).unwrap()
     };
     let (first, second) = (eval("a.md"), eval("b.md"));
@@ -409,19 +415,7 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
     let dir = tempfile::tempdir().unwrap();
     let run = train_tiny(dir.path(), "150");
     let (md_path, trace_path) = (dir.path().join("t.md"), dir.path().join("trace.csv"));
-    let stdout = learner(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--episodes-per-group",
-        "2",
-        "--threads",
-        "1",
-        "--out",
-        md_path.to_str().unwrap(),
-        "--trace",
-        trace_path.to_str().unwrap(),
-    ]);
+    let stdout = eval_two_per_group(&run, &md_path, &["--trace", trace_path.to_str().unwrap()]);
     assert!(stdout.contains("trace ("), "{stdout}");
     // The plot next to it: a complete PNG of the three panels.
     let png = png::Decoder::new(std::io::BufReader::new(
