@@ -6,7 +6,7 @@ use crate::insertion::build::{
     build_insertion_env, method_name, resolve_sac_config, resume_latest,
 };
 use crate::insertion::metrics;
-use crate::insertion::run::{BestCheckpoint, RunDir, write_atomic};
+use crate::insertion::run::{BestCheckpoint, BestScore, RunDir, write_atomic};
 use crate::insertion::validation::Validation;
 use crate::sac::Trainer;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
@@ -229,8 +229,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 Some(v) if v.due(row) => {
                     let row = row.clone();
                     let first = !v.has_checked();
-                    let check = v.check(&mut trainer, &row, |rate| first || best.beats(rate))?;
-                    let (rate, is_best) = (check.success_rate, check.best);
+                    let check = v.check(&mut trainer, &row, |score| first || best.beats(score))?;
+                    let (score, is_best) = (check.score(), check.best);
                     let line = format!(
                         "validation after episode {} (training {:.0}%): {}/{} [{} {} {} {}]{}",
                         row.episode,
@@ -249,14 +249,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                         bar.println(line);
                     }
                     if is_best {
-                        best.save(&trainer, rate)?;
+                        best.save(&trainer, score)?;
                     }
                 }
                 Some(v) if v.has_checked() => {}
                 _ => {
                     if best.improves(row) {
-                        let rate = row.success_rate_20;
-                        best.save(&trainer, rate)?;
+                        best.save(&trainer, BestScore::rate(row.success_rate_20))?;
                     }
                 }
             }

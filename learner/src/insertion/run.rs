@@ -109,8 +109,37 @@ pub fn outcome_name(end: EpisodeEnd) -> &'static str {
 #[derive(Debug)]
 pub struct BestCheckpoint {
     root: PathBuf,
-    /// Step and success rate of the checkpoint under `root`, if there is one.
-    best: Option<(u64, f64)>,
+    /// Step and score of the checkpoint under `root`, if there is one.
+    best: Option<(u64, BestScore)>,
+}
+
+/// What ranks candidates for the best checkpoint: `rate` first, then `tie_break`; equal pairs
+/// keep the earlier checkpoint. A validation check of 20 episodes saturates: once a policy
+/// inserts reliably most checks score 20 of 20 (14 of 18 in a plug run, docs/RESULTS.md), and
+/// the earliest of them need not be the best policy (that run's first 20 of 20 came at a
+/// training window of 50 % and evaluated at 0.91; its last checkpoint, at 1.00). Validation
+/// therefore breaks ties by the training window at the check, 20 more episodes of evidence;
+/// the training window itself has no tie-break (0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BestScore {
+    pub rate: f64,
+    pub tie_break: f64,
+}
+
+impl BestScore {
+    /// A score without a tie-break.
+    pub fn rate(rate: f64) -> Self {
+        Self {
+            rate,
+            tie_break: 0.0,
+        }
+    }
+
+    /// True if `self` ranks above `other`. Rates are counts over a fixed number of episodes
+    /// computed the same way, so equal counts compare equal.
+    pub fn beats(self, other: BestScore) -> bool {
+        self.rate > other.rate || (self.rate == other.rate && self.tie_break > other.tie_break)
+    }
 }
 
 impl BestCheckpoint {
@@ -124,10 +153,10 @@ impl BestCheckpoint {
     /// to episodes the resume dropped, so it is deleted; the rate to beat is then that of the
     /// best full window logged up to the kept checkpoint's step.
     pub fn open(run_root: &Path, rows: &[EpisodeRow], resumed_steps: u64) -> anyhow::Result<Self> {
-        let scores: Vec<(u64, f64)> = rows
+        let scores: Vec<(u64, BestScore)> = rows
             .iter()
             .filter(|r| Self::window_full(r))
-            .map(|r| (r.end_step, r.success_rate_20))
+            .map(|r| (r.end_step, BestScore::rate(r.success_rate_20)))
             .collect();
         Self::open_scored(run_root, &scores, resumed_steps)
     }
@@ -137,7 +166,7 @@ impl BestCheckpoint {
     /// step.
     pub fn open_scored(
         run_root: &Path,
-        scores: &[(u64, f64)],
+        scores: &[(u64, BestScore)],
         resumed_steps: u64,
     ) -> anyhow::Result<Self> {
         let root = Self::root_of(run_root);
@@ -147,12 +176,14 @@ impl BestCheckpoint {
                 std::fs::remove_dir_all(&dir)
                     .with_context(|| format!("removing {}", dir.display()))?;
             } else {
-                let rate = scores
+                let score = scores
                     .iter()
                     .filter(|(at, _)| *at <= step)
                     .map(|(_, score)| *score)
-                    .fold(0.0, f64::max);
-                best = Some((step, rate));
+                    .fold(BestScore::rate(0.0), |kept, next| {
+                        if next.beats(kept) { next } else { kept }
+                    });
+                best = Some((step, score));
             }
         }
         Ok(Self { root, best })
@@ -165,31 +196,32 @@ impl BestCheckpoint {
     /// True if the episode just logged (`row`) sets a new best: its window is full and its
     /// success rate exceeds the best checkpoint's (any full window does when there is none yet).
     pub fn improves(&self, row: &EpisodeRow) -> bool {
-        Self::window_full(row) && self.beats(row.success_rate_20)
+        Self::window_full(row) && self.beats(BestScore::rate(row.success_rate_20))
     }
 
-    /// True if `score` sets a new best: it exceeds the best checkpoint's, or there is none yet.
-    pub fn beats(&self, score: f64) -> bool {
-        self.best.is_none_or(|(_, rate)| score > rate)
+    /// True if `score` sets a new best: it ranks above the best checkpoint's, or there is none
+    /// yet.
+    pub fn beats(&self, score: BestScore) -> bool {
+        self.best.is_none_or(|(_, kept)| score.beats(kept))
     }
 
     /// Saves `trainer` as the new best checkpoint (replacing the old one atomically: the new
-    /// directory is complete before the old one is deleted) for the success rate `rate`.
+    /// directory is complete before the old one is deleted) for `score`.
     pub fn save<E: Environment>(
         &mut self,
         trainer: &Trainer<E>,
-        rate: f64,
+        score: BestScore,
     ) -> anyhow::Result<PathBuf> {
         let dir = checkpoint::save(&self.root, trainer, 1).with_context(|| {
             format!("writing the best checkpoint under {}", self.root.display())
         })?;
-        self.best = Some((trainer.counters.steps, rate));
+        self.best = Some((trainer.counters.steps, score));
         Ok(dir)
     }
 
     /// Step and success rate of the best checkpoint, if there is one.
     pub fn best(&self) -> Option<(u64, f64)> {
-        self.best
+        self.best.map(|(step, score)| (step, score.rate))
     }
 
     /// The best checkpoint's directory, if there is one.
@@ -437,13 +469,13 @@ mod tests {
         assert!(!best.improves(&row(19, 190, 1.0)));
         // The first full window is the best so far, whatever its rate.
         assert!(best.improves(&row(20, 200, 0.0)));
-        best.save(&trainer_at(200), 0.0).unwrap();
+        best.save(&trainer_at(200), BestScore::rate(0.0)).unwrap();
         assert!(
             !best.improves(&row(21, 210, 0.0)),
             "ties keep the earlier policy"
         );
         assert!(best.improves(&row(22, 220, 0.05)));
-        best.save(&trainer_at(220), 0.05).unwrap();
+        best.save(&trainer_at(220), BestScore::rate(0.05)).unwrap();
         assert_eq!(best.best(), Some((220, 0.05)));
         // One checkpoint is kept, and it loads.
         let dirs = checkpoint::list(&BestCheckpoint::root_of(run.path())).unwrap();
@@ -458,7 +490,7 @@ mod tests {
         let run = tempfile::tempdir().unwrap();
         let rows = vec![row(20, 200, 0.3), row(21, 230, 0.6), row(22, 260, 0.4)];
         let mut best = BestCheckpoint::open(run.path(), &[], 0).unwrap();
-        best.save(&trainer_at(230), 0.6).unwrap();
+        best.save(&trainer_at(230), BestScore::rate(0.6)).unwrap();
         // Resumed at step 260: the best (step 230) is kept and its rate recovered from the log.
         let reopened = BestCheckpoint::open(run.path(), &rows, 260).unwrap();
         assert_eq!(reopened.best(), Some((230, 0.6)));
@@ -474,14 +506,38 @@ mod tests {
     #[test]
     fn a_validated_best_is_reopened_with_its_checks_score() {
         let run = tempfile::tempdir().unwrap();
+        let check = |rate, window| BestScore {
+            rate,
+            tie_break: window,
+        };
         let mut best = BestCheckpoint::open_scored(run.path(), &[], 0).unwrap();
-        assert!(best.beats(0.0), "the first check is the best so far");
-        best.save(&trainer_at(300), 0.75).unwrap();
-        // Checks at 250 (0.5), 300 (0.75, the saved one) and 400 (0.6): the score to beat is the
-        // best check up to the kept step, not the later one.
-        let checks = [(250, 0.5), (300, 0.75), (400, 0.6)];
+        assert!(
+            best.beats(check(0.0, 0.0)),
+            "the first check is the best so far"
+        );
+        best.save(&trainer_at(300), check(0.75, 0.6)).unwrap();
+        // Checks at 250 (0.5), 300 (0.75, the saved one), 350 (0.75 at a lower window) and 400
+        // (0.6): the score to beat is the best check up to the kept step, not a later one.
+        let checks = [
+            (250, check(0.5, 0.9)),
+            (300, check(0.75, 0.6)),
+            (350, check(0.75, 0.5)),
+            (400, check(0.6, 1.0)),
+        ];
         let reopened = BestCheckpoint::open_scored(run.path(), &checks, 450).unwrap();
         assert_eq!(reopened.best(), Some((300, 0.75)));
-        assert!(!reopened.beats(0.75) && reopened.beats(0.8));
+        assert!(
+            !reopened.beats(check(0.7, 1.0)),
+            "a lower rate loses whatever its window"
+        );
+        assert!(
+            !reopened.beats(check(0.75, 0.6)),
+            "an equal pair keeps the earlier policy"
+        );
+        assert!(
+            reopened.beats(check(0.75, 0.65)),
+            "a tie goes to the higher window"
+        );
+        assert!(reopened.beats(check(0.8, 0.0)));
     }
 }

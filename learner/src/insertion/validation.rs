@@ -12,7 +12,7 @@
 use super::build::build_insertion_env;
 use super::env::InsertionEnv;
 use super::eval::{GroupResult, evaluate_groups};
-use super::run::{EpisodeRow, write_csv};
+use super::run::{BestScore, EpisodeRow, write_csv};
 use crate::env::Environment;
 use crate::sac::Trainer;
 use anyhow::Context;
@@ -42,6 +42,17 @@ pub struct ValidationRow {
     pub seconds: f64,
     /// The check set a new best and its policy was saved under `best/`.
     pub best: bool,
+}
+
+impl ValidationRow {
+    /// How the check ranks for the best checkpoint: its success rate, ties broken by the
+    /// training window at the check ([`BestScore`]).
+    pub fn score(&self) -> BestScore {
+        BestScore {
+            rate: self.success_rate,
+            tie_break: self.training_success_rate_20,
+        }
+    }
 }
 
 /// The validation of a training run: its own environment and its log.
@@ -153,13 +164,9 @@ impl Validation {
         Ok(!Self::read(&Self::path_of(run_root))?.is_empty())
     }
 
-    /// (step, validation success rate) of every check, what [`super::run::BestCheckpoint`]
-    /// ranks.
-    pub fn scores(&self) -> Vec<(u64, f64)> {
-        self.rows
-            .iter()
-            .map(|r| (r.end_step, r.success_rate))
-            .collect()
+    /// (step, score) of every check, what [`super::run::BestCheckpoint`] ranks.
+    pub fn scores(&self) -> Vec<(u64, BestScore)> {
+        self.rows.iter().map(|r| (r.end_step, r.score())).collect()
     }
 
     /// True if a check is due after the training episode `row`: the training success rate of
@@ -171,12 +178,12 @@ impl Validation {
 
     /// Runs a check of `trainer`'s current policy after the training episode `row`, logs it
     /// with `best` (whether the caller saves it as the new best, decided by `is_best` from the
-    /// check's success rate), and returns the logged row.
+    /// check's [`ValidationRow::score`]), and returns the logged row.
     pub fn check(
         &mut self,
         trainer: &mut Trainer<InsertionEnv>,
         row: &EpisodeRow,
-        is_best: impl FnOnce(f64) -> bool,
+        is_best: impl FnOnce(BestScore) -> bool,
     ) -> anyhow::Result<&ValidationRow> {
         let started = Instant::now();
         let state = trainer
@@ -202,7 +209,7 @@ impl Validation {
         )
         .context("validation check")?;
         let mut checked = summarise(row, &groups, started.elapsed().as_secs_f64());
-        checked.best = is_best(checked.success_rate);
+        checked.best = is_best(checked.score());
         self.rows.push(checked);
         self.write()?;
         Ok(self.rows.last().expect("just pushed"))
