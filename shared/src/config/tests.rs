@@ -88,13 +88,17 @@ fn shipped_configs_parse() {
     // learner.toml documents the built-in defaults: it must not drift from them.
     let learner = load::<LearnerConfig>(root.join("learner.toml")).unwrap();
     assert_eq!(learner, LearnerConfig::default());
-    // learner-scale.toml (A4, USB, plug) differs from the defaults in exactly what it documents.
+    // learner-scale.toml (A4) differs from the defaults in exactly what it documents.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
     let mut expected = LearnerConfig::default();
     expected.dmp.omega_mode = OmegaMode::Scale;
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
     assert_eq!(scale, expected);
+    // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10.
+    let usb = load::<LearnerConfig>(root.join("learner-usb.toml")).unwrap();
+    expected.dmp.coupling_scale[0] = 10.0;
+    assert_eq!(usb, expected);
 }
 
 #[test]
