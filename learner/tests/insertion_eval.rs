@@ -507,3 +507,158 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
         .unwrap();
     assert_eq!(collisions, table_collisions, "{md}");
 }
+
+const TINY_ADMP: &str = r#"
+task = "l-a2"
+method = "admp"
+seed = 3
+total_steps = 150
+demonstrations = 2
+checkpoint_every = 0
+
+[sac]
+hidden = [16, 16]
+batch_size = 16
+learning_starts = 50
+buffer_capacity = 1000
+cuda = false
+
+[hgcil]
+hidden = [16, 16]
+max_epochs = 2
+finetune_steps = 5
+"#;
+
+/// The trace's rows that carry an action, as name -> value maps of the given columns.
+fn action_rows(trace: &Path, columns: &[&str]) -> Vec<Vec<f64>> {
+    let mut reader = csv::Reader::from_path(trace).unwrap();
+    let header: Vec<String> = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let idx: Vec<usize> = columns
+        .iter()
+        .map(|c| header.iter().position(|h| h == c).unwrap())
+        .collect();
+    let step = header.iter().position(|h| h == "step").unwrap();
+    reader
+        .records()
+        .map(Result::unwrap)
+        .filter(|r| &r[step] != "0")
+        .map(|r| idx.iter().map(|&i| r[i].parse().unwrap()).collect())
+        .collect()
+}
+
+/// `--nominal` puts the nominal controller in the policy's place: every step of every trial
+/// sends no motion offset, the base gains and S = 0.95 (0.9 at action scale), and the table
+/// says who acted.
+#[test]
+fn the_nominal_controller_sends_the_same_action_at_every_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = train_tiny(dir.path(), "150");
+    let columns = [
+        "a_x", "a_y", "a_z", "a_rx", "a_ry", "a_rz", "kp_pos", "kp_force", "s_x", "s_y", "s_z",
+        "s_rx", "s_ry", "s_rz",
+    ];
+    let (md_path, trace) = (dir.path().join("n.md"), dir.path().join("n.csv"));
+    eval_two_per_group(
+        &run,
+        &md_path,
+        &["--nominal", "--trace", trace.to_str().unwrap()],
+    );
+    let md = std::fs::read_to_string(&md_path).unwrap();
+    assert!(md.contains("; the nominal controller ("), "{md}");
+    let rows = action_rows(&trace, &columns);
+    assert!(rows.len() >= 8, "8 trials of at least one step each");
+    for row in &rows {
+        for (c, v) in columns.iter().zip(row) {
+            let want = if c.starts_with("s_") { 0.9 } else { 0.0 };
+            assert!((v - want).abs() < 1e-6, "{c} = {v}, not {want}");
+        }
+    }
+    // The policy's own evaluation of the same checkpoint does not send that action throughout.
+    let policy_trace = dir.path().join("p.csv");
+    eval_two_per_group(
+        &run,
+        &dir.path().join("p.md"),
+        &["--trace", policy_trace.to_str().unwrap()],
+    );
+    assert_ne!(action_rows(&policy_trace, &columns), rows);
+    // `none` learns no DMP parameters: a vector for them is refused, by name.
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["eval", "--run", run.to_str().unwrap(), "--nominal", "--dmp"])
+        .arg(vec!["0"; 12].join(","))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("method none") && err.contains("no DMP"),
+        "{err}"
+    );
+}
+
+/// `--dmp` freezes the given vector for every trial: the table names it, and the subgoals the
+/// trajectory gives differ from those of another vector from the same starts. A malformed
+/// vector is refused with the component at fault.
+#[test]
+fn a_given_dmp_vector_shapes_every_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("admp.toml");
+    std::fs::write(&cfg, TINY_ADMP).unwrap();
+    let run = dir.path().join("run");
+    train(&cfg, &run, &[]);
+    let held_back = "-1,0,0,0,0,0,0.8,0,1,0,-0.5,0";
+    let zero = vec!["0"; 12].join(",");
+    let subgoals = |name: &str, dmp: &str| {
+        let (md, trace) = (
+            dir.path().join(format!("{name}.md")),
+            dir.path().join(format!("{name}.csv")),
+        );
+        eval_two_per_group(
+            &run,
+            &md,
+            &[
+                "--nominal",
+                "--dmp",
+                dmp,
+                "--trace",
+                trace.to_str().unwrap(),
+            ],
+        );
+        let md = std::fs::read_to_string(md).unwrap();
+        (md, action_rows(&trace, &["sub_x_mm", "sub_z_mm"]))
+    };
+    let (md, held) = subgoals("held", held_back);
+    assert!(
+        md.contains(
+            "DMP parameters: given [-1.000, 0.000, 0.000, 0.000, 0.000, 0.000, 0.800, 0.000, \
+             1.000, 0.000, -0.500, 0.000]"
+        ),
+        "{md}"
+    );
+    let (md_zero, plain) = subgoals("zero", &zero);
+    assert!(
+        md_zero.contains("DMP parameters: given [0.000, 0.000"),
+        "{md_zero}"
+    );
+    // The first step of the first trial starts from the same pose in both: its subgoal differs
+    // only through the DMP vector.
+    assert_ne!(held[0], plain[0], "the vector moves the first subgoal");
+
+    for (bad, says) in [
+        ("0,0,0", "3 components"),
+        ("0,0,0,0,0,0,0,0,0,0,0,", "component 12 (``)"),
+        ("0,0,0,0,0,0,0,0,0,0,0,1.5", "component 12 is 1.5"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+            .args(["eval", "--run", run.to_str().unwrap(), "--dmp", bad])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{bad}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{bad}: {err}");
+    }
+}

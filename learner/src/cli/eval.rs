@@ -1,6 +1,7 @@
 //! `learner eval`: the paper's Table 1 protocol on a training run's best (or newest) checkpoint.
 
-use crate::insertion::eval::{CheckpointChoice, evaluate_run};
+use crate::insertion::eval::{CheckpointChoice, EvalActor, evaluate_run};
+use crate::insertion::modular::DMP_PARAMS;
 use crate::insertion::run::{write_atomic, write_csv};
 use crate::insertion::trace::TRACE_HEADER;
 use crate::sac::train::{default_threads, tune_allocator};
@@ -28,6 +29,15 @@ pub struct EvalArgs {
     /// in training, the noise seeded by each trial's seed).
     #[arg(long, default_value = "deterministic", value_parser = parse_policy)]
     pub policy: EvalPolicy,
+    /// Evaluate the nominal controller instead of the learned policy: no motion offset, the
+    /// base gains and `exploration.nominal_selection`, the same at every step, on the DMP
+    /// trajectory the checkpoint froze (or `--dmp`'s). It tells what SAC adds to the trajectory.
+    #[arg(long)]
+    pub nominal: bool,
+    /// Freeze these 12 DMP parameters (C_t x, y, z, roll, pitch, yaw, then delta-omega in the
+    /// same order; action scale, each in [-1, 1]) for every trial instead of the checkpoint's.
+    #[arg(long, value_name = "C1,...,C6,D1,...,D6", value_parser = parse_dmp, allow_hyphen_values = true)]
+    pub dmp: Option<DmpVector>,
     /// Markdown output; default `<run>/eval.md`.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -43,6 +53,34 @@ pub struct EvalArgs {
     /// libtorch threads (default: the cores minus the current load average, at least 1).
     #[arg(long)]
     pub threads: Option<i32>,
+}
+
+/// The 12 DMP parameters of `--dmp`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DmpVector(pub [f64; DMP_PARAMS]);
+
+fn parse_dmp(s: &str) -> Result<DmpVector, String> {
+    let values = s
+        .split(',')
+        .enumerate()
+        .map(|(i, v)| {
+            let x: f64 = v
+                .trim()
+                .parse()
+                .map_err(|e| format!("component {} (`{}`): {e}", i + 1, v.trim()))?;
+            if !(-1.0..=1.0).contains(&x) {
+                return Err(format!(
+                    "component {} is {x}; DMP parameters are in [-1, 1] (action scale)",
+                    i + 1
+                ));
+            }
+            Ok(x)
+        })
+        .collect::<Result<Vec<f64>, String>>()?;
+    let n = values.len();
+    values.try_into().map(DmpVector).map_err(|_| {
+        format!("{n} components; the DMP vector has {DMP_PARAMS} (C_t 6, delta-omega 6)")
+    })
 }
 
 fn parse_policy(s: &str) -> Result<EvalPolicy, String> {
@@ -75,7 +113,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         &choice,
         args.episodes_per_group,
         args.seed,
-        args.policy,
+        &EvalActor {
+            policy: args.policy,
+            nominal: args.nominal,
+            dmp: args.dmp.map(|d| d.0),
+        },
         trace.as_mut(),
     )?;
     let md = report.markdown();
@@ -93,7 +135,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             report.method,
             report.seed,
             report.checkpoint_steps,
-            report.policy.name()
+            if report.nominal_controller {
+                "nominal controller"
+            } else {
+                report.policy.name()
+            }
         );
         crate::insertion::trace::plot(png, rows, &title)?;
     }

@@ -606,6 +606,7 @@ mod tests {
             trials_per_group: 2,
             eval_seed: 1_000_000,
             policy: shared::config::EvalPolicy::Deterministic,
+            nominal_controller: false,
             best_by_validation: validated,
             groups: vec![super::super::rundir::EvalGroup {
                 group: super::super::rundir::EvalGroupBounds {

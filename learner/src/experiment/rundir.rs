@@ -129,6 +129,10 @@ pub struct EvalData {
     /// Absent in evaluations written before `learner eval --policy`: those were deterministic.
     #[serde(default)]
     pub policy: shared::config::EvalPolicy,
+    /// The nominal controller acted, not the policy (`learner eval --nominal`): never what a
+    /// spec's evaluation asks for.
+    #[serde(default)]
+    pub nominal_controller: bool,
     /// The run chose its best checkpoint by validation checks (absent before `[validation]`:
     /// by the training window).
     #[serde(default)]
@@ -156,6 +160,7 @@ impl EvalData {
             && self.trials_per_group == eval.episodes_per_group
             && self.eval_seed == eval.seed
             && self.policy == eval.policy
+            && !self.nominal_controller
     }
 }
 
@@ -226,6 +231,7 @@ mod tests {
             trials_per_group: 20,
             eval_seed: 1_000_000,
             policy: shared::config::EvalPolicy::Deterministic,
+            nominal_controller: false,
             best_by_validation: false,
             groups: vec![],
         }
@@ -257,6 +263,12 @@ mod tests {
             ..last.clone()
         };
         assert!(!eval_at(30_000, false).matches(30_000, None, &stochastic));
+        // Nor does the nominal controller's evaluation of the same checkpoint.
+        let nominal = EvalData {
+            nominal_controller: true,
+            ..eval_at(30_000, false)
+        };
+        assert!(!nominal.matches(30_000, None, &last));
     }
 
     fn planned(config: LearnerConfig) -> PlannedRun {

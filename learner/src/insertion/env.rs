@@ -463,6 +463,11 @@ impl LocalInsertionEnv {
         &self.core.modular
     }
 
+    /// See [`ModularLearning::freeze`].
+    pub fn freeze_dmp(&mut self, params: [f64; DMP_PARAMS]) {
+        self.core.modular.freeze(params);
+    }
+
     /// The summary of the episode that ended with the last step, if it did.
     pub fn last_episode(&self) -> Option<&EpisodeSummary> {
         self.core.last_summary()
@@ -617,6 +622,10 @@ impl InsertionEnv {
     }
     pub fn modular(&self) -> &ModularLearning {
         both!(self, e => e.modular())
+    }
+    /// See [`ModularLearning::freeze`].
+    pub fn freeze_dmp(&mut self, params: [f64; DMP_PARAMS]) {
+        both!(self, e => e.freeze_dmp(params))
     }
     /// The summary of the episode that ended with the last step, if it did.
     pub fn last_episode(&self) -> Option<&EpisodeSummary> {

@@ -15,6 +15,10 @@
 //! `seed + g * trials + k`: a fresh simulator, so every trial is reproducible on its own.
 //! During evaluation Algorithm 1's state is not updated: the DMP parameters are the frozen ones
 //! if the checkpoint has them, else the deterministic action's at each trial's first step.
+//!
+//! [`EvalActor`] can put the nominal controller in the policy's place (`learner eval --nominal`)
+//! and freeze a given DMP vector (`--dmp`): the same trials, so a learned controller and the
+//! trajectory it was learned on can be told apart.
 
 use super::build::{build_insertion_env, method_name};
 use super::env::{EpisodeEnd, InsertionEnv};
@@ -101,8 +105,17 @@ impl GroupResult {
     }
 }
 
+/// What chooses the actions of an evaluation's trials.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EvalActions {
+    /// The agent's policy, deterministic or stochastic.
+    Policy(EvalPolicy),
+    /// The same action (agent scale, [-1, 1]) at every step of every trial.
+    Constant(Vec<f32>),
+}
+
 /// Runs the protocol with `agent` on `env`: `trials` episodes per group of [`start_groups`] of
-/// the env's task, with the actions `policy` says (a stochastic trial's noise is seeded by the
+/// the env's task, with the actions `actions` says (a stochastic trial's noise is seeded by the
 /// trial's seed, from a stream of its own). The env's start distribution and evaluation mode, and
 /// the agent's training noise stream, are restored afterwards. With `trace`, every trial's reset
 /// and steps are appended to it ([`super::trace`]).
@@ -111,15 +124,21 @@ pub fn evaluate_groups(
     env: &mut InsertionEnv,
     trials: u32,
     seed: u64,
-    policy: EvalPolicy,
+    actions: &EvalActions,
     mut trace: Option<&mut Vec<TraceRow>>,
 ) -> anyhow::Result<Vec<GroupResult>> {
-    let deterministic = policy == EvalPolicy::Deterministic;
     let training_noise = agent.noise_rng.clone();
     let original = env.task().start.clone();
     let o = env.observation_spec().dim();
     let a = env.action_spec().dim();
     let (mut obs, mut action, mut env_action) = (vec![0.0; o], vec![0.0; a], vec![0.0; a]);
+    if let EvalActions::Constant(constant) = actions {
+        anyhow::ensure!(
+            constant.len() == a,
+            "the constant action has {} components; the environment's action has {a}",
+            constant.len()
+        );
+    }
     env.set_evaluation(true);
     let mut results = Vec::new();
     let outcome = (|| -> anyhow::Result<()> {
@@ -140,7 +159,12 @@ pub fn evaluate_groups(
                     rows.push(TraceRow::new(id, 0, &env.step_state(), None, 0.0, None));
                 }
                 for step in 1.. {
-                    agent.act(&obs, deterministic, &mut action);
+                    match actions {
+                        EvalActions::Policy(policy) => {
+                            agent.act(&obs, *policy == EvalPolicy::Deterministic, &mut action)
+                        }
+                        EvalActions::Constant(constant) => action.copy_from_slice(constant),
+                    }
                     env.action_spec().unscale(&action, &mut env_action);
                     let t = env
                         .step(&env_action, &mut obs)
@@ -199,6 +223,29 @@ pub enum DmpSource {
     Frozen([f64; DMP_PARAMS]),
     /// The deterministic action's DMP dimensions at each trial's first step.
     DeterministicAction,
+    /// Given to `learner eval` (`--dmp`), or zero for the nominal controller of a checkpoint
+    /// with no frozen vector.
+    Given([f64; DMP_PARAMS]),
+}
+
+/// Who acts in an evaluated run's trials, and with which DMP parameters.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EvalActor {
+    /// How the checkpoint's policy acts (unused with `nominal`).
+    pub policy: EvalPolicy,
+    /// The nominal controller in the policy's place: no motion offset, the base gains and
+    /// `exploration.nominal_selection` (what `exploration.from_nominal` starts SAC at), the
+    /// DMP parameters those Algorithm 1 froze in the checkpoint (or `dmp`, or zero).
+    pub nominal: bool,
+    /// These DMP parameters frozen for every trial, in place of the checkpoint's.
+    pub dmp: Option<[f64; DMP_PARAMS]>,
+}
+
+fn format_vector(p: &[f64]) -> String {
+    p.iter()
+        .map(|v| format!("{v:.3}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// An evaluated run.
@@ -218,6 +265,8 @@ pub struct EvalReport {
     pub trials_per_group: u32,
     pub eval_seed: u64,
     pub policy: EvalPolicy,
+    /// The nominal controller acted, not the checkpoint's policy (`policy` is then unused).
+    pub nominal_controller: bool,
     pub dmp: DmpSource,
     pub groups: Vec<GroupResult>,
 }
@@ -234,18 +283,19 @@ impl EvalReport {
         );
         let dmp = match &self.dmp {
             DmpSource::NotUsed => "not used by this method".to_owned(),
-            DmpSource::Frozen(p) => format!(
-                "frozen by Algorithm 1 [{}]",
-                p.iter()
-                    .map(|v| format!("{v:.3}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
+            DmpSource::Frozen(p) => format!("frozen by Algorithm 1 [{}]", format_vector(p)),
             DmpSource::DeterministicAction => "the deterministic action's".to_owned(),
+            DmpSource::Given(p) => format!("given [{}]", format_vector(p)),
+        };
+        let actor = if self.nominal_controller {
+            "the nominal controller (no motion offset, base gains; not the learned policy)"
+                .to_owned()
+        } else {
+            format!("{} policy", self.policy.name())
         };
         let _ = writeln!(
             s,
-            "Checkpoint `{}` ({} training steps{}); {} policy, {} trials per start-pose \
+            "Checkpoint `{}` ({} training steps{}); {actor}, {} trials per start-pose \
              group, seed {}; DMP parameters: {dmp}.\n",
             self.checkpoint.display(),
             self.checkpoint_steps,
@@ -256,7 +306,6 @@ impl EvalReport {
             } else {
                 ""
             },
-            self.policy.name(),
             self.trials_per_group,
             self.eval_seed
         );
@@ -363,13 +412,13 @@ pub fn choose_checkpoint(run: &Path, choice: &CheckpointChoice) -> anyhow::Resul
 /// `config.toml` and `controller.toml`, rebuilds the environment and IL agent with
 /// [`build_insertion_env`] (the run's `env`: an `ipc` run is evaluated through its daemon, which
 /// must be running), loads the checkpoint (which restores Algorithm 1's state) and runs
-/// [`evaluate_groups`] with `policy`, tracing the trials into `trace` if given.
+/// [`evaluate_groups`] with `actor`, tracing the trials into `trace` if given.
 pub fn evaluate_run(
     run: &Path,
     choice: &CheckpointChoice,
     trials: u32,
     seed: u64,
-    policy: EvalPolicy,
+    actor: &EvalActor,
     trace: Option<&mut Vec<TraceRow>>,
 ) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
@@ -383,20 +432,48 @@ pub fn evaluate_run(
     trainer
         .load_checkpoint(&dir)
         .with_context(|| format!("loading {}", dir.display()))?;
-    let modular = trainer.env.modular();
-    let dmp = if !uses_dmp {
-        DmpSource::NotUsed
-    } else if modular.is_frozen() {
-        DmpSource::Frozen(modular.episode_params(&[0.0; DMP_PARAMS]))
+    let frozen = trainer
+        .env
+        .modular()
+        .is_frozen()
+        .then(|| trainer.env.modular().episode_params(&[0.0; DMP_PARAMS]));
+    if actor.dmp.is_some() {
+        anyhow::ensure!(
+            uses_dmp,
+            "--dmp: method {} of this run adapts no DMP parameters",
+            method_name(cfg.method)
+        );
+    }
+    let given = actor
+        .dmp
+        .or_else(|| (actor.nominal && frozen.is_none()).then_some([0.0; DMP_PARAMS]));
+    let dmp = match (uses_dmp, given, frozen) {
+        (false, _, _) => DmpSource::NotUsed,
+        (true, Some(p), _) => {
+            trainer.env.freeze_dmp(p);
+            DmpSource::Given(p)
+        }
+        (true, None, Some(p)) => DmpSource::Frozen(p),
+        (true, None, None) => DmpSource::DeterministicAction,
+    };
+    let actions = if actor.nominal {
+        EvalActions::Constant(
+            trainer
+                .env
+                .nominal_action(&cfg.exploration.nominal_selection)
+                .iter()
+                .map(|&v| v as f32)
+                .collect(),
+        )
     } else {
-        DmpSource::DeterministicAction
+        EvalActions::Policy(actor.policy)
     };
     let groups = evaluate_groups(
         &mut trainer.agent,
         &mut trainer.env,
         trials,
         seed,
-        policy,
+        &actions,
         trace,
     )?;
     Ok(EvalReport {
@@ -409,7 +486,8 @@ pub fn evaluate_run(
         checkpoint_steps: trainer.counters.steps,
         trials_per_group: trials,
         eval_seed: seed,
-        policy,
+        policy: actor.policy,
+        nominal_controller: actor.nominal,
         dmp,
         groups,
     })

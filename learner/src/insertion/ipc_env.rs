@@ -34,7 +34,7 @@
 //! instance, a daemon simulating another task, lockstep on a robot-paced backend (UR3e).
 
 use super::env::{EpisodeSummary, InsertionCore, StepState, nominal_action};
-use super::modular::ModularLearning;
+use super::modular::{DMP_PARAMS, ModularLearning};
 use super::reward::RewardTerms;
 use super::subgoal::SubgoalPolicy;
 use crate::env::{BoxSpec, EnvError, Environment, Transition, check_shapes};
@@ -148,6 +148,11 @@ impl IpcInsertionEnv {
 
     pub fn modular(&self) -> &ModularLearning {
         &self.core.modular
+    }
+
+    /// See [`ModularLearning::freeze`].
+    pub fn freeze_dmp(&mut self, params: [f64; DMP_PARAMS]) {
+        self.core.modular.freeze(params);
     }
 
     /// The summary of the episode that ended with the last step, if it did.

@@ -83,6 +83,15 @@ impl ModularLearning {
         self.recalls
     }
 
+    /// Sets the flag with `params` as the frozen parameters, as a success with them would (the
+    /// failure counter restarts). `learner eval --dmp` evaluates a given vector with it; in
+    /// evaluation mode no episode releases it.
+    pub fn freeze(&mut self, params: [f64; DMP_PARAMS]) {
+        self.frozen = Some(params);
+        self.failures = 0;
+        self.free_failures = 0;
+    }
+
     /// The DMP parameters an episode uses: the frozen ones if the flag is set, else the agent's.
     pub fn episode_params(&self, proposed: &[f64; DMP_PARAMS]) -> [f64; DMP_PARAMS] {
         self.frozen.unwrap_or(*proposed)

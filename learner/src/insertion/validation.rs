@@ -11,7 +11,7 @@
 
 use super::build::build_insertion_env;
 use super::env::InsertionEnv;
-use super::eval::{GroupResult, evaluate_groups};
+use super::eval::{EvalActions, GroupResult, evaluate_groups};
 use super::run::{BestScore, EpisodeRow, write_csv};
 use crate::env::Environment;
 use crate::sac::Trainer;
@@ -204,7 +204,7 @@ impl Validation {
             env,
             self.cfg.trials_per_group(),
             self.cfg.seed,
-            self.cfg.policy,
+            &EvalActions::Policy(self.cfg.policy),
             None,
         )
         .context("validation check")?;
