@@ -21,6 +21,8 @@
 //!   `PROBE_CONTROLLER=<controller.toml>` likewise for the controller (gains, damping).
 //! - `PROBE_FINETUNE=<steps>` overrides `hgcil.finetune_steps`; `PROBE_DMP=d1,..,d12` fixes the
 //!   12 DMP dimensions of every episode (e.g. parameters that once succeeded).
+//! - `PROBE_THREADS=<n>` libtorch threads (default 1: probes run beside training runs, and
+//!   oversubscribed libtorch threads slowed one from minutes to more than 20).
 //!
 //! Episode `k` resets with seed `1000 + k`, so every agent and policy meets the same starts.
 //! Prints one line per episode (outcome, steps, return, peak force, final distance, end pose) and
@@ -64,6 +66,11 @@ fn env_value(name: &str) -> anyhow::Result<f32> {
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
+    let threads = match std::env::var("PROBE_THREADS") {
+        Ok(v) => v.parse().context("PROBE_THREADS")?,
+        Err(_) => 1,
+    };
+    tch::set_num_threads(threads);
     // `noisy` perturbs the controller dimensions in PROBE_NOISE_DIMS=lo-hi (default 0-14).
     let trace = std::env::var("PROBE_TRACE").is_ok();
     let noise_dims = match std::env::var("PROBE_NOISE_DIMS") {
@@ -111,7 +118,11 @@ fn main() -> anyhow::Result<()> {
     let own_subgoals: Option<Box<dyn SubgoalPolicy + Send>> = match agent.as_str() {
         "rollout" => {
             let base = sim::load_task(task.base_task.as_deref().unwrap_or(&task.name))?;
-            let demos = expert_demonstrations(&base, 6, cfg.seed)?;
+            let demos = expert_demonstrations(
+                &base,
+                6,
+                learner::insertion::build::demonstration_seed(&cfg),
+            )?;
             Some(Box::new(RolloutFollower {
                 admp: Admp::fit(&demos, &cfg.dmp)?,
                 path: Vec::new(),

@@ -589,7 +589,7 @@ fn the_nominal_controller_sends_the_same_action_at_every_step() {
     // `none` learns no DMP parameters: a vector for them is refused, by name.
     let out = Command::new(env!("CARGO_BIN_EXE_learner"))
         .args(["eval", "--run", run.to_str().unwrap(), "--nominal", "--dmp"])
-        .arg(vec!["0"; 12].join(","))
+        .arg(["0"; 12].join(","))
         .output()
         .unwrap();
     assert!(!out.status.success());
@@ -611,7 +611,7 @@ fn a_given_dmp_vector_shapes_every_trial() {
     let run = dir.path().join("run");
     train(&cfg, &run, &[]);
     let held_back = "-1,0,0,0,0,0,0.8,0,1,0,-0.5,0";
-    let zero = vec!["0"; 12].join(",");
+    let zero = ["0"; 12].join(",");
     let subgoals = |name: &str, dmp: &str| {
         let (md, trace) = (
             dir.path().join(format!("{name}.md")),

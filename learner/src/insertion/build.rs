@@ -21,6 +21,16 @@ pub fn method_name(m: Method) -> &'static str {
     m.name()
 }
 
+/// The seed of a run's scripted demonstrations: `demo_seed`, else the run's seed.
+pub fn demonstration_seed(cfg: &LearnerConfig) -> u64 {
+    cfg.demo_seed.unwrap_or(cfg.seed)
+}
+
+/// The seed of a run's skill-policy training: `skill_seed`, else the run's seed.
+pub fn skill_seed(cfg: &LearnerConfig) -> u64 {
+    cfg.skill_seed.unwrap_or(cfg.seed)
+}
+
 /// Builds the IL agent of `cfg.method` for `task`, from the base task's demonstrations (ADMP
 /// variants) or the task's own (DEMO), demonstrated by the simulator's scripted expert.
 pub fn subgoal_policy(
@@ -31,8 +41,12 @@ pub fn subgoal_policy(
     match cfg.method {
         Method::None => Ok(Box::new(GoalAsSubgoal)),
         Method::Demo => {
-            let demos = expert_demonstrations(task, k, cfg.seed)?;
-            Ok(Box::new(DemoAgent::new(&demos, &cfg.hgcil, cfg.seed)?))
+            let demos = expert_demonstrations(task, k, demonstration_seed(cfg))?;
+            Ok(Box::new(DemoAgent::new(
+                &demos,
+                &cfg.hgcil,
+                skill_seed(cfg),
+            )?))
         }
         method => {
             let variant = Variant::from_method(method)
@@ -43,7 +57,7 @@ pub fn subgoal_policy(
                 .or_else(|| task.base_task.clone())
                 .unwrap_or_else(|| task.name.clone());
             let base = sim::load_task(&base_name)?;
-            let demos = expert_demonstrations(&base, k, cfg.seed)?;
+            let demos = expert_demonstrations(&base, k, demonstration_seed(cfg))?;
             eprintln!(
                 "IL agent: {} demonstrations of {} -> ADMP ({}) + HGCIL",
                 demos.len(),
@@ -51,7 +65,11 @@ pub fn subgoal_policy(
                 variant.label()
             );
             Ok(Box::new(AdmpAgent::new(
-                &demos, variant, &cfg.dmp, &cfg.hgcil, cfg.seed,
+                &demos,
+                variant,
+                &cfg.dmp,
+                &cfg.hgcil,
+                skill_seed(cfg),
             )?))
         }
     }
@@ -208,4 +226,30 @@ pub fn resume_latest<E: Environment>(
         trainer.needs_reset = true;
     }
     Ok(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn demo_and_skill_seeds_hold_the_il_agent_across_run_seeds() {
+        let fixed: LearnerConfig = toml::from_str("seed = 3\ndemo_seed = 0").unwrap();
+        assert_eq!(demonstration_seed(&fixed), 0);
+        let plain: LearnerConfig = toml::from_str("seed = 3").unwrap();
+        assert_eq!(demonstration_seed(&plain), 3);
+        assert_eq!(skill_seed(&plain), 3);
+        let skill: LearnerConfig = toml::from_str("seed = 3\nskill_seed = 5").unwrap();
+        assert_eq!((demonstration_seed(&skill), skill_seed(&skill)), (3, 5));
+        // The seed does change the scripted expert's demonstrations, so holding it is what
+        // makes two runs share their data.
+        let base = sim::load_task("l-a1").unwrap();
+        let a = expert_demonstrations(&base, 1, 0).unwrap();
+        let b = expert_demonstrations(&base, 1, 1).unwrap();
+        assert_ne!(a[0].poses[0], b[0].poses[0]);
+        assert_eq!(
+            a[0].poses[0],
+            expert_demonstrations(&base, 1, 0).unwrap()[0].poses[0]
+        );
+    }
 }

@@ -73,6 +73,15 @@ pub struct LearnerConfig {
     /// iceoryx2 instance for `env = "ipc"`.
     pub instance: String,
     pub seed: u64,
+    /// Seed of the scripted expert's demonstrations (of the base task, or of the task for
+    /// `demo`); empty = `seed`. One value across a study's seeds gives every run the same
+    /// demonstrations, as the paper's one recorded set does, so that the seeds do not vary the
+    /// data.
+    pub demo_seed: Option<u64>,
+    /// Seed of the HGCIL skill policy's training and fine-tuning (initial weights, dropout,
+    /// batches); empty = `seed`. With `demo_seed`, one value across a study's seeds gives every
+    /// run the same IL agent, as the paper trains one, so that the seeds vary SAC alone.
+    pub skill_seed: Option<u64>,
     /// Environment steps (20 Hz RL steps) to train for.
     pub total_steps: u64,
     /// Number of demonstrations of the base task used (paper: 6; ablation 1/5/10).
@@ -514,6 +523,8 @@ impl Default for LearnerConfig {
             env: EnvKind::Local,
             instance: crate::services::DEFAULT_INSTANCE.to_owned(),
             seed: 0,
+            demo_seed: None,
+            skill_seed: None,
             total_steps: 20_000,
             demonstrations: 6,
             checkpoint_every: 5_000,
