@@ -33,6 +33,16 @@ fn learner(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// `learner <args>`, which must fail; its stderr.
+fn learner_fails(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(args)
+        .output()
+        .expect("running the learner binary");
+    assert!(!out.status.success(), "learner {args:?} succeeded");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// `learner train --config <config> --out <run> --quiet --threads 1` and `extra`; its stdout.
 fn train(config: &Path, run: &Path, extra: &[&str]) -> String {
     let mut args = vec![
@@ -263,12 +273,7 @@ fn without_a_best_checkpoint_eval_takes_the_last() {
         "1",
     ]);
     assert!(md.contains("(20 training steps)"), "{md}");
-    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(["eval", "--run", run_s, "--checkpoint", "best"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = learner_fails(&["eval", "--run", run_s, "--checkpoint", "best"]);
     assert!(
         err.contains("no best checkpoint") && err.contains("--checkpoint last"),
         "{err}"
@@ -280,12 +285,7 @@ fn eval_without_checkpoint_names_the_directory() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("config.toml"), TINY).unwrap();
     std::fs::write(dir.path().join("controller.toml"), "").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(["eval", "--run", dir.path().to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = learner_fails(&["eval", "--run", dir.path().to_str().unwrap()]);
     assert!(err.contains("checkpoints"), "{err}");
 }
 
@@ -508,26 +508,11 @@ fn a_trace_has_every_step_of_every_trial_and_agrees_with_the_table() {
     assert_eq!(collisions, table_collisions, "{md}");
 }
 
-const TINY_ADMP: &str = r#"
-task = "l-a2"
-method = "admp"
-seed = 3
-total_steps = 150
-demonstrations = 2
-checkpoint_every = 0
-
-[sac]
-hidden = [16, 16]
-batch_size = 16
-learning_starts = 50
-buffer_capacity = 1000
-cuda = false
-
-[hgcil]
-hidden = [16, 16]
-max_epochs = 2
-finetune_steps = 5
-"#;
+/// `TINY` with ADMP from 2 demonstrations and a tiny skill policy.
+fn tiny_admp() -> String {
+    TINY.replace("method = \"none\"", "method = \"admp\"\ndemonstrations = 2")
+        + "\n[hgcil]\nhidden = [16, 16]\nmax_epochs = 2\nfinetune_steps = 5\n"
+}
 
 /// The trace's rows that carry an action, as name -> value maps of the given columns.
 fn action_rows(trace: &Path, columns: &[&str]) -> Vec<Vec<f64>> {
@@ -587,13 +572,15 @@ fn the_nominal_controller_sends_the_same_action_at_every_step() {
     );
     assert_ne!(action_rows(&policy_trace, &columns), rows);
     // `none` learns no DMP parameters: a vector for them is refused, by name.
-    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(["eval", "--run", run.to_str().unwrap(), "--nominal", "--dmp"])
-        .arg(["0"; 12].join(","))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let zero = ["0"; 12].join(",");
+    let err = learner_fails(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--nominal",
+        "--dmp",
+        &zero,
+    ]);
     assert!(
         err.contains("method none") && err.contains("no DMP"),
         "{err}"
@@ -607,7 +594,7 @@ fn the_nominal_controller_sends_the_same_action_at_every_step() {
 fn a_given_dmp_vector_shapes_every_trial() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("admp.toml");
-    std::fs::write(&cfg, TINY_ADMP).unwrap();
+    std::fs::write(&cfg, tiny_admp()).unwrap();
     let run = dir.path().join("run");
     train(&cfg, &run, &[]);
     let held_back = "-1,0,0,0,0,0,0.8,0,1,0,-0.5,0";
@@ -653,12 +640,7 @@ fn a_given_dmp_vector_shapes_every_trial() {
         ("0,0,0,0,0,0,0,0,0,0,0,", "component 12 (``)"),
         ("0,0,0,0,0,0,0,0,0,0,0,1.5", "component 12 is 1.5"),
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_learner"))
-            .args(["eval", "--run", run.to_str().unwrap(), "--dmp", bad])
-            .output()
-            .unwrap();
-        assert!(!out.status.success(), "{bad}");
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = learner_fails(&["eval", "--run", run.to_str().unwrap(), "--dmp", bad]);
         assert!(err.contains(says), "{bad}: {err}");
     }
 }
