@@ -432,18 +432,15 @@ pub fn evaluate_run(
     trainer
         .load_checkpoint(&dir)
         .with_context(|| format!("loading {}", dir.display()))?;
-    let frozen = trainer
-        .env
-        .modular()
+    let modular = trainer.env.modular();
+    let frozen = modular
         .is_frozen()
-        .then(|| trainer.env.modular().episode_params(&[0.0; DMP_PARAMS]));
-    if actor.dmp.is_some() {
-        anyhow::ensure!(
-            uses_dmp,
-            "--dmp: method {} of this run adapts no DMP parameters",
-            method_name(cfg.method)
-        );
-    }
+        .then(|| modular.episode_params(&[0.0; DMP_PARAMS]));
+    anyhow::ensure!(
+        uses_dmp || actor.dmp.is_none(),
+        "--dmp: method {} of this run adapts no DMP parameters",
+        method_name(cfg.method)
+    );
     let given = actor
         .dmp
         .or_else(|| (actor.nominal && frozen.is_none()).then_some([0.0; DMP_PARAMS]));
