@@ -2,7 +2,8 @@
 
 use learner::demos::synthetic::{self, Variation};
 use learner::hgcil::{
-    FollowOptions, PolicyKind, SkillPolicy, TrainOptions, follow, triplet_count, triplet_indices,
+    FollowOptions, PolicyKind, SkillEnsemble, SkillPolicy, TrainOptions, follow, triplet_count,
+    triplet_indices,
 };
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -28,6 +29,7 @@ fn small_config() -> HgcilConfig {
         patience: 10,
         validation_fraction: 0.1,
         finetune_steps: 100,
+        ensemble: 1,
     }
 }
 
@@ -309,4 +311,59 @@ fn skill_policy_on_simulator_demonstrations_reaches_the_goal() {
     println!("simulator demonstrations: HGCIL {h}/{n}, BC {b}/{n}");
     assert!(h * 10 >= n * 9, "HGCIL {h}/{n}");
     assert!(h >= b, "HGCIL {h} vs BC {b}");
+}
+
+/// An ensemble of one is the single policy of the same seed; a larger one moves the pose by the
+/// mean of its members' steps, which (the error being convex) misses the demonstrated subgoals
+/// by less than its members do on average.
+#[test]
+fn an_ensemble_averages_its_members_steps_and_misses_the_subgoals_by_less() {
+    let trajs = profile(4, 3);
+    let opts = TrainOptions {
+        config: small_config(),
+        seed: 11,
+        augment: true,
+    };
+    let single = SkillPolicy::train(PolicyKind::Hgcil, &trajs, &opts).unwrap();
+    let one = SkillEnsemble::train(PolicyKind::Hgcil, &trajs, &opts, 1).unwrap();
+    let three = SkillEnsemble::train(PolicyKind::Hgcil, &trajs, &opts, 3).unwrap();
+    assert_eq!(three.len(), 3);
+
+    // Held-out demonstrations: their poses W_m ahead are the subgoals to predict.
+    let held_out = profile(2, 99);
+    let w_m = small_config().window_subgoal as usize;
+    let queries: Vec<(Pose, Pose, Pose)> = held_out
+        .iter()
+        .flat_map(|t| {
+            let goal = *t.last().unwrap();
+            (0..t.len() - w_m).map(move |i| (t[i], t[i + w_m], goal))
+        })
+        .collect();
+    let sq = |a: &Pose, b: &Pose| (a.position - b.position).norm_squared();
+    let mut ensemble_err = 0.0;
+    let mut member_err = [0.0; 3];
+    for (p, target, goal) in &queries {
+        assert_eq!(one.subgoal(p, goal), single.subgoal(p, goal));
+        let steps: Vec<[f64; 6]> = three.members().iter().map(|m| m.step(p, goal)).collect();
+        let mean: [f64; 6] = std::array::from_fn(|i| steps.iter().map(|s| s[i]).sum::<f64>() / 3.0);
+        let sub = three.subgoal(p, goal);
+        assert!(sq(&sub, &p.integrate_twist(&mean, 1.0)) < 1e-20);
+        ensemble_err += sq(&sub, target);
+        for (e, m) in member_err.iter_mut().zip(three.members()) {
+            *e += sq(&m.subgoal(p, goal), target);
+        }
+    }
+    let n = queries.len() as f64;
+    let mean_member = member_err.iter().sum::<f64>() / 3.0 / n;
+    println!(
+        "RMS subgoal error: members {:?} mm, their mean {:.3} mm, ensemble {:.3} mm",
+        member_err.map(|e| ((e / n).sqrt() * 1e3 * 1000.0).round() / 1000.0),
+        mean_member.sqrt() * 1e3,
+        (ensemble_err / n).sqrt() * 1e3
+    );
+    assert!(
+        member_err[0] != member_err[1],
+        "the members must differ by their seeds"
+    );
+    assert!(ensemble_err / n < mean_member);
 }

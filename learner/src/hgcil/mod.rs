@@ -5,13 +5,17 @@
 //!   trained with a held-out split and early stopping, fine-tuned for a bounded number of steps on
 //!   an adapted profile, queried without tch for a single pose, saved as safetensors + JSON;
 //!   [`PolicyKind::BehaviourCloning`] is the `pi(a | s)` baseline on the same data;
+//! - [`SkillEnsemble`]: several such policies, their steps averaged into one subgoal
+//!   (`hgcil.ensemble`);
 //! - [`follow`]: the closed-loop point follower used to evaluate a policy.
 
+mod ensemble;
 pub mod features;
 mod follow;
 mod policy;
 mod triplets;
 
+pub use ensemble::{SkillEnsemble, member_seed};
 pub use follow::{FollowOptions, FollowResult, follow};
 pub use policy::{
     PolicyError, PolicyKind, PolicyMeta, SkillPolicy, TrainOptions, TrainReport, weights_path,

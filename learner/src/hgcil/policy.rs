@@ -391,12 +391,18 @@ impl SkillPolicy {
     /// The subgoal `p_l` for the current pose `p` and the goal `p_h` (ignored by the BC
     /// baseline). Plain Rust, no allocation beyond two small buffers, no tch call.
     pub fn subgoal(&self, p: &Pose, goal: &Pose) -> Pose {
+        features::apply(p, &self.step(p, goal))
+    }
+
+    /// The bounded step from `p` to the subgoal ([`features::apply`] turns it into the pose),
+    /// what a [`super::SkillEnsemble`] averages over its members.
+    pub fn step(&self, p: &Pose, goal: &Pose) -> [f64; 6] {
         let (xin, width) = self.normalized_input(p, goal);
         let yn = self.fast.forward(&xin[..width]);
         let mut step = [0.0; 6];
         self.meta.output.denormalize(&yn, &mut step);
         self.clamp_step(&mut step);
-        features::apply(p, &step)
+        step
     }
 
     /// The same as [`Self::subgoal`] through libtorch (for testing the fast path).

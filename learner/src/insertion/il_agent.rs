@@ -23,7 +23,7 @@ use super::modular::DMP_PARAMS;
 use super::subgoal::SubgoalPolicy;
 use crate::demos::Demonstration;
 use crate::dmp::{Admp, AdmpParams, Variant};
-use crate::hgcil::{PolicyKind, SkillPolicy, TrainOptions};
+use crate::hgcil::{PolicyKind, SkillEnsemble, TrainOptions};
 use anyhow::Context;
 use shared::Pose;
 use shared::config::{DmpConfig, HgcilConfig, TaskConfig};
@@ -51,12 +51,18 @@ pub fn expert_demonstrations(
         .collect()
 }
 
-fn train_options(hgcil: &HgcilConfig, seed: u64) -> TrainOptions {
-    TrainOptions {
+/// The skill policy of `hgcil` (an ensemble of `hgcil.ensemble` members) trained on `profile`.
+fn train_skill(
+    profile: &[Vec<Pose>],
+    hgcil: &HgcilConfig,
+    seed: u64,
+) -> Result<SkillEnsemble, crate::hgcil::PolicyError> {
+    let opts = TrainOptions {
         config: hgcil.clone(),
         seed,
         augment: true,
-    }
+    };
+    SkillEnsemble::train(PolicyKind::Hgcil, profile, &opts, hgcil.ensemble as usize)
 }
 
 /// ADMP + HGCIL (`admp`, `coupling-only`, `omega-only`, `vanilla`).
@@ -66,14 +72,14 @@ pub struct AdmpAgent {
     /// Each base demonstration's start relative to its own end (the base goal).
     relative_starts: Vec<Pose>,
     /// The skill policy trained on the base profile; never modified.
-    base: SkillPolicy,
+    base: SkillEnsemble,
     /// The policy in force: `base` fine-tuned on the adapted profile of `adapted_for`.
-    policy: SkillPolicy,
+    policy: SkillEnsemble,
     adapted_for: Option<(Pose, [f64; DMP_PARAMS])>,
     /// The previous policy in force and its key: an episode adapts twice (at its reset, with
     /// the parameters in force then, and at its first step, with the agent's), so two entries
     /// keep the frozen case from re-fine-tuning every episode.
-    previous: Option<((Pose, [f64; DMP_PARAMS]), SkillPolicy)>,
+    previous: Option<((Pose, [f64; DMP_PARAMS]), SkillEnsemble)>,
     hgcil: HgcilConfig,
     seed: u64,
     label: String,
@@ -92,7 +98,7 @@ impl AdmpAgent {
             .iter()
             .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
-        let base = SkillPolicy::train(PolicyKind::Hgcil, &profile, &train_options(hgcil, seed))
+        let base = train_skill(&profile, hgcil, seed)
             .context("training the skill policy on the base profile")?;
         let relative_starts = base_demos
             .iter()
@@ -118,7 +124,7 @@ impl AdmpAgent {
 
 impl AdmpAgent {
     /// Puts `policy` (adapted for `key`) in force and keeps the one it replaces as `previous`.
-    fn make_current(&mut self, key: (Pose, [f64; DMP_PARAMS]), policy: SkillPolicy) {
+    fn make_current(&mut self, key: (Pose, [f64; DMP_PARAMS]), policy: SkillEnsemble) {
         let replaced = std::mem::replace(&mut self.policy, policy);
         if let Some(old_key) = self.adapted_for.replace(key) {
             self.previous = Some((old_key, replaced));
@@ -181,7 +187,7 @@ impl SubgoalPolicy for AdmpAgent {
 
 /// DEMO: the skill policy trained on the new task's own demonstrations.
 pub struct DemoAgent {
-    policy: SkillPolicy,
+    policy: SkillEnsemble,
 }
 
 impl DemoAgent {
@@ -190,7 +196,7 @@ impl DemoAgent {
             .iter()
             .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
-        let policy = SkillPolicy::train(PolicyKind::Hgcil, &profile, &train_options(hgcil, seed))
+        let policy = train_skill(&profile, hgcil, seed)
             .context("training the skill policy on the task's demonstrations")?;
         Ok(Self { policy })
     }

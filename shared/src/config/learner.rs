@@ -460,6 +460,11 @@ pub struct HgcilConfig {
     pub validation_fraction: f64,
     /// Gradient steps when fine-tuning on an adapted profile.
     pub finetune_steps: u32,
+    /// Skill policies trained alike but for their seeds, whose predicted steps are averaged
+    /// into one subgoal (1: the paper's single policy). Averaging cuts the subgoal error that
+    /// one network's seed leaves, which on USB is as large as the 0.4 mm play of the recess the
+    /// jig enters (docs/learning.md, "The IL agent").
+    pub ensemble: u32,
 }
 
 /// Reward of eq. 7.
@@ -606,6 +611,7 @@ impl Default for HgcilConfig {
             patience: 5,
             validation_fraction: 0.1,
             finetune_steps: 100,
+            ensemble: 1,
         }
     }
 }
@@ -777,6 +783,7 @@ impl Validate for HgcilConfig {
         v.int_range("batch_size", self.batch_size.into(), 1, 1 << 20);
         v.int_range("max_epochs", self.max_epochs.into(), 1, 1_000_000);
         v.range("validation_fraction", self.validation_fraction, 0.0, 0.9);
+        v.int_range("ensemble", self.ensemble.into(), 1, 64);
     }
 }
 

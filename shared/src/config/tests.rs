@@ -156,3 +156,13 @@ fn validation_is_checked_on_by_default_and_serialised() {
     let back: LearnerConfig = parse(&text, "l.toml").unwrap();
     assert_eq!(back, off);
 }
+
+#[test]
+fn an_empty_skill_ensemble_is_refused_with_its_line() {
+    let e = err::<LearnerConfig>("seed = 1\n[hgcil]\nensemble = 0\n");
+    assert_eq!(e.field.as_deref(), Some("hgcil.ensemble"), "{e}");
+    assert_eq!(e.location.map(|l| l.0), Some(3), "{e}");
+    let five: LearnerConfig = parse("[hgcil]\nensemble = 5\n", "l.toml").unwrap();
+    assert_eq!(five.hgcil.ensemble, 5);
+    assert_eq!(LearnerConfig::default().hgcil.ensemble, 1);
+}

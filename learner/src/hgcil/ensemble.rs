@@ -1,0 +1,95 @@
+//! Several skill policies, trained alike but for their seeds, queried as one: the subgoal is
+//! the current pose moved by the mean of the members' predicted steps (each bounded as a single
+//! policy bounds it). One network's subgoal carries an error its seed draws (initial weights,
+//! dropout, minibatch order); the mean of `n` such errors shrinks as they are independent, and
+//! a one-member ensemble is exactly the single policy.
+
+use super::features;
+use super::policy::{PolicyError, PolicyKind, SkillPolicy, TrainOptions};
+use shared::Pose;
+use shared::config::HgcilConfig;
+
+/// Seed of member `i` of an ensemble seeded `seed`: member 0 keeps `seed`, so a one-member
+/// ensemble trains the same network as [`SkillPolicy::train`] with `seed`.
+pub fn member_seed(seed: u64, i: usize) -> u64 {
+    seed.wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+pub struct SkillEnsemble {
+    members: Vec<SkillPolicy>,
+}
+
+impl SkillEnsemble {
+    /// Trains `size` (at least 1) policies on `trajectories`, member `i` with
+    /// `member_seed(opts.seed, i)`.
+    pub fn train(
+        kind: PolicyKind,
+        trajectories: &[Vec<Pose>],
+        opts: &TrainOptions,
+        size: usize,
+    ) -> Result<Self, PolicyError> {
+        let members = (0..size.max(1))
+            .map(|i| {
+                let member = TrainOptions {
+                    seed: member_seed(opts.seed, i),
+                    ..opts.clone()
+                };
+                SkillPolicy::train(kind, trajectories, &member)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { members })
+    }
+
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
+    pub fn members(&self) -> &[SkillPolicy] {
+        &self.members
+    }
+
+    /// An independent copy of every member.
+    pub fn duplicate(&self) -> Result<Self, PolicyError> {
+        let members = self
+            .members
+            .iter()
+            .map(SkillPolicy::duplicate)
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { members })
+    }
+
+    /// [`SkillPolicy::finetune`] of every member, member `i` with `member_seed(seed, i)`;
+    /// returns the members' mean final training loss.
+    pub fn finetune(
+        &mut self,
+        trajectories: &[Vec<Pose>],
+        steps: u32,
+        cfg: &HgcilConfig,
+        seed: u64,
+    ) -> Result<f64, PolicyError> {
+        let mut total = 0.0;
+        for (i, m) in self.members.iter_mut().enumerate() {
+            total += m.finetune(trajectories, steps, cfg, member_seed(seed, i))?;
+        }
+        Ok(total / self.members.len() as f64)
+    }
+
+    /// The subgoal for the current pose `p` and the goal: `p` moved by the members' mean step.
+    pub fn subgoal(&self, p: &Pose, goal: &Pose) -> Pose {
+        if let [only] = self.members.as_slice() {
+            return only.subgoal(p, goal);
+        }
+        let mut mean = [0.0; 6];
+        for m in &self.members {
+            let step = m.step(p, goal);
+            mean.iter_mut().zip(step).for_each(|(a, s)| *a += s);
+        }
+        let n = self.members.len() as f64;
+        mean.iter_mut().for_each(|a| *a /= n);
+        features::apply(p, &mean)
+    }
+}
