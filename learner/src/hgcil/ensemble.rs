@@ -80,9 +80,6 @@ impl SkillEnsemble {
 
     /// The subgoal for the current pose `p` and the goal: `p` moved by the members' mean step.
     pub fn subgoal(&self, p: &Pose, goal: &Pose) -> Pose {
-        if let [only] = self.members.as_slice() {
-            return only.subgoal(p, goal);
-        }
         let mut mean = [0.0; 6];
         for m in &self.members {
             let step = m.step(p, goal);
