@@ -95,9 +95,12 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
     assert_eq!(scale, expected);
-    // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10.
+    // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20
+    // and five skill policies.
     let usb = load::<LearnerConfig>(root.join("learner-usb.toml")).unwrap();
     expected.dmp.coupling_scale[0] = 10.0;
+    expected.modular.kappa = 20;
+    expected.hgcil.ensemble = 5;
     assert_eq!(usb, expected);
 }
 
