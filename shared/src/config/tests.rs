@@ -102,6 +102,11 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 20;
     expected.hgcil.ensemble = 5;
     assert_eq!(usb, expected);
+    // learner-plug.toml keeps USB's reach on x but one skill policy and kappa 10.
+    let plug = load::<LearnerConfig>(root.join("learner-plug.toml")).unwrap();
+    expected.modular.kappa = 10;
+    expected.hgcil.ensemble = 1;
+    assert_eq!(plug, expected);
 }
 
 #[test]
