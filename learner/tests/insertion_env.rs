@@ -1,7 +1,7 @@
 //! The local insertion environment end to end: controller law + supervisor + rapier simulator.
 
 use learner::env::Environment;
-use learner::insertion::env::{EpisodeEnd, LocalInsertionEnv, OBSERVATION_DIM};
+use learner::insertion::env::{EpisodeEnd, FROZEN_FLAG_INDEX, LocalInsertionEnv, OBSERVATION_DIM};
 use learner::insertion::modular::{DMP_PARAMS, ModularLearning};
 use learner::insertion::subgoal::{ExpertPlan, GoalAsSubgoal, SubgoalPolicy};
 use shared::Pose;
@@ -212,6 +212,8 @@ fn restore_keeps_the_configured_kappa() {
             kappa,
             end_to_end: false,
             recall: 0,
+            pitch_bins: 1,
+            share_vectors: true,
         });
         m.end_episode(true, &params);
         m.end_episode(false, &params);
@@ -222,6 +224,8 @@ fn restore_keeps_the_configured_kappa() {
         kappa: 5,
         end_to_end: false,
         recall: 0,
+        pitch_bins: 1,
+        share_vectors: true,
     }));
     env.restore(&snap).unwrap();
     assert_eq!(env.modular(), &driven(5));
@@ -355,4 +359,44 @@ fn damping_decides_whether_the_law_can_follow_the_expert_into_l_a4() {
         assert_eq!(run(false, seed), EpisodeEnd::Success, "seed {seed}");
         assert_ne!(run(true, seed), EpisodeEnd::Success, "seed {seed}");
     }
+}
+
+/// With `[modular] pitch_bins = 2` an episode sees the flag of the bin its start's pitch falls
+/// in: a vector frozen in the low-pitch bin is in force from a 12-deg start and not from a
+/// 28-deg one.
+#[test]
+fn each_start_sees_its_pitch_bins_flag() {
+    let params: [f64; DMP_PARAMS] = std::array::from_fn(|i| 0.05 * i as f64 - 0.3);
+    let mut modular = ModularLearning::new(&ModularConfig {
+        pitch_bins: 2,
+        // Sharing would freeze the vector in the high-pitch bin too.
+        share_vectors: false,
+        ..ModularConfig::default()
+    });
+    modular.select_bin(0);
+    modular.end_episode(true, &params);
+    let task = sim::load_task("l-a1").unwrap();
+    let full = task.start.clone();
+    assert_eq!((full.pitch_min_deg, full.pitch_max_deg), (10.0, 30.0));
+    let mut env = LocalInsertionEnv::new(
+        task,
+        &ControllerConfig::default(),
+        RewardConfig::default(),
+        modular,
+        Box::new(GoalAsSubgoal),
+        1,
+    )
+    .unwrap();
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    for (seed, pitch, frozen) in [(1, 28.0, false), (2, 12.0, true), (3, 27.0, false)] {
+        env.set_start_distribution(shared::config::StartDistribution {
+            pitch_min_deg: pitch,
+            pitch_max_deg: pitch,
+            ..full.clone()
+        });
+        env.reset(Some(seed), &mut obs).unwrap();
+        assert_eq!(env.modular().is_frozen(), frozen, "start pitch {pitch}");
+        assert_eq!(obs[FROZEN_FLAG_INDEX], if frozen { 1.0 } else { 0.0 });
+    }
+    assert_eq!(env.modular().frozen_vectors(), vec![Some(params), None]);
 }

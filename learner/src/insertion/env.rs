@@ -34,7 +34,7 @@
 //! pose lies inside the groove, so reaching it within tolerance means inserted).
 
 use super::ipc_env::IpcInsertionEnv;
-use super::modular::{DMP_PARAMS, ModularLearning};
+use super::modular::{DMP_PARAMS, ModularLearning, pitch_bin};
 use super::reward::{Outcome, RewardTerms, reward};
 use super::subgoal::SubgoalPolicy;
 use crate::env::{BoxSpec, EnvError, Environment, Transition, check_shapes};
@@ -133,6 +133,10 @@ pub(crate) struct InsertionCore {
     last_obs: Observation,
     /// Evaluation mode: episodes do not update Algorithm 1's state.
     pub(crate) evaluation: bool,
+    /// The task's start-pitch range when the environment was built, deg: `[modular]
+    /// pitch_bins` splits it. Kept apart from `task.start`, which evaluation narrows to one
+    /// start group at a time.
+    bin_pitch_range_deg: [f64; 2],
 }
 
 /// Snapshot formats the environments write; either restores into either (the state is the
@@ -154,6 +158,7 @@ impl InsertionCore {
                 0
             };
         Self {
+            bin_pitch_range_deg: [task.start.pitch_min_deg, task.start.pitch_max_deg],
             obs_spec: BoxSpec::new(vec![-10.0; OBSERVATION_DIM], vec![10.0; OBSERVATION_DIM]),
             act_spec: BoxSpec::new(vec![-1.0; act_dim], vec![1.0; act_dim]),
             task,
@@ -213,6 +218,10 @@ impl InsertionCore {
         self.peak_force = 0.0;
         self.running = true;
         self.last_summary = None;
+        let [lo, hi] = self.bin_pitch_range_deg;
+        let pitch_deg = start.angle_to(&self.goal).to_degrees();
+        self.modular
+            .select_bin(pitch_bin(pitch_deg, lo, hi, self.modular.pitch_bins()));
         self.dmp_params = self.modular.episode_params(&[0.0; DMP_PARAMS]);
         self.last_obs = first;
         let pose = Pose::from_array(self.last_obs.pose).unwrap_or(*start);
@@ -407,7 +416,13 @@ impl InsertionCore {
             .cloned()
             .ok_or_else(|| bad("`modular` missing".into()))?;
         let mine = serde_json::to_value(&self.modular).map_err(|e| bad(e.to_string()))?;
-        for setting in ["kappa", "end_to_end", "recall"] {
+        for setting in [
+            "kappa",
+            "end_to_end",
+            "recall",
+            "pitch_bins",
+            "share_vectors",
+        ] {
             if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
                 m.insert(setting.to_owned(), v.clone());
             }

@@ -221,6 +221,10 @@ pub enum DmpSource {
     NotUsed,
     /// Algorithm 1's frozen parameters from the checkpoint.
     Frozen([f64; DMP_PARAMS]),
+    /// With `[modular] pitch_bins` > 1: each start-pitch bin's frozen parameters, lowest pitch
+    /// first; a bin with none uses its trials' first actions (the deterministic action's, or
+    /// the nominal controller's zeros).
+    FrozenPerBin(Vec<Option<[f64; DMP_PARAMS]>>),
     /// The deterministic action's DMP dimensions at each trial's first step.
     DeterministicAction,
     /// Given to `learner eval` (`--dmp`), or zero for the nominal controller of a checkpoint
@@ -284,6 +288,20 @@ impl EvalReport {
         let dmp = match &self.dmp {
             DmpSource::NotUsed => "not used by this method".to_owned(),
             DmpSource::Frozen(p) => format!("frozen by Algorithm 1 [{}]", format_vector(p)),
+            DmpSource::FrozenPerBin(bins) => {
+                let each: Vec<String> = bins
+                    .iter()
+                    .enumerate()
+                    .map(|(b, p)| match p {
+                        Some(p) => format!("bin {} [{}]", b + 1, format_vector(p)),
+                        None => format!("bin {} none frozen (the first action's)", b + 1),
+                    })
+                    .collect();
+                format!(
+                    "frozen by Algorithm 1 per start-pitch bin (lowest pitch first): {}",
+                    each.join("; ")
+                )
+            }
             DmpSource::DeterministicAction => "the deterministic action's".to_owned(),
             DmpSource::Given(p) => format!("given [{}]", format_vector(p)),
         };
@@ -432,26 +450,29 @@ pub fn evaluate_run(
     trainer
         .load_checkpoint(&dir)
         .with_context(|| format!("loading {}", dir.display()))?;
-    let modular = trainer.env.modular();
-    let frozen = modular
-        .is_frozen()
-        .then(|| modular.episode_params(&[0.0; DMP_PARAMS]));
+    let vectors = trainer.env.modular().frozen_vectors();
+    let frozen = match vectors.as_slice() {
+        [only] => *only,
+        _ => None,
+    };
+    let per_bin = (vectors.len() > 1 && vectors.iter().any(Option::is_some)).then_some(vectors);
     anyhow::ensure!(
         uses_dmp || actor.dmp.is_none(),
         "--dmp: method {} of this run adapts no DMP parameters",
         method_name(cfg.method)
     );
-    let given = actor
-        .dmp
-        .or_else(|| (actor.nominal && frozen.is_none()).then_some([0.0; DMP_PARAMS]));
-    let dmp = match (uses_dmp, given, frozen) {
-        (false, _, _) => DmpSource::NotUsed,
-        (true, Some(p), _) => {
+    let given = actor.dmp.or_else(|| {
+        (actor.nominal && frozen.is_none() && per_bin.is_none()).then_some([0.0; DMP_PARAMS])
+    });
+    let dmp = match (uses_dmp, given, frozen, per_bin) {
+        (false, ..) => DmpSource::NotUsed,
+        (true, Some(p), ..) => {
             trainer.env.freeze_dmp(p);
             DmpSource::Given(p)
         }
-        (true, None, Some(p)) => DmpSource::Frozen(p),
-        (true, None, None) => DmpSource::DeterministicAction,
+        (true, None, Some(p), _) => DmpSource::Frozen(p),
+        (true, None, None, Some(bins)) => DmpSource::FrozenPerBin(bins),
+        (true, None, None, None) => DmpSource::DeterministicAction,
     };
     let actions = if actor.nominal {
         EvalActions::Constant(

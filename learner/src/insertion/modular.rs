@@ -9,6 +9,12 @@
 //! `recall` (not in the paper, off by default) brings back the released vector with the most
 //! successes when the actor's free proposals keep failing after a release (docs/learning.md,
 //! "Recall").
+//!
+//! `pitch_bins` (not in the paper, 1 by default) gives each part of the start-pitch range its
+//! own flag, counter and frozen vector: one vector that inserts from half the pitch range and
+//! fails from the other is then kept for the half it serves, while the other half's episodes
+//! search on (docs/learning.md, "Pitch bins"). With `share_vectors` a vector found in one bin is
+//! first tried in the bins that have none.
 
 use shared::config::ModularConfig;
 
@@ -22,19 +28,13 @@ pub const DMP_PARAMS: usize = 12;
 /// inserted about half of the starts or more.
 pub const RECALL_MIN_SUCCESSES: u32 = 5;
 
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ModularLearning {
-    kappa: u32,
-    end_to_end: bool,
-    /// Free failed episodes after a release before the best vector is frozen again (0: never).
-    #[serde(default)]
-    recall: u32,
+/// Algorithm 1's state: of the run, or of one start-pitch bin with `pitch_bins` > 1.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+struct BinState {
     /// Algorithm 1's flag: `Some(params)` while the DMP parameters are frozen.
     frozen: Option<[f64; DMP_PARAMS]>,
     /// Algorithm 1's counter of consecutive failures while frozen.
     failures: u32,
-    /// How often the parameters were released, for logging.
-    releases: u32,
     /// Successes of the frozen vector since it was frozen (with those it had before, for a
     /// recalled vector).
     #[serde(default)]
@@ -45,34 +45,115 @@ pub struct ModularLearning {
     /// Consecutive failures with free parameters since the last release or recall.
     #[serde(default)]
     free_failures: u32,
-    /// How often the best vector was frozen again.
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModularLearning {
+    kappa: u32,
+    end_to_end: bool,
+    /// Free failed episodes after a release before the best vector is frozen again (0: never).
+    #[serde(default)]
+    recall: u32,
+    /// The state of the active bin (of the run with one bin). Flattened, so a snapshot written
+    /// before pitch bins existed restores as bin 0.
+    #[serde(flatten)]
+    state: BinState,
+    /// How often the parameters were released, for logging (all bins).
+    releases: u32,
+    /// How often the best vector was frozen again (all bins).
     #[serde(default)]
     recalls: u32,
+    /// Start-pitch bins with a state of their own (1: Algorithm 1 as in the paper).
+    #[serde(default = "one")]
+    pitch_bins: u32,
+    /// A vector a bin newly freezes is frozen in every bin that has none.
+    #[serde(default)]
+    share_vectors: bool,
+    /// With `pitch_bins` > 1, every bin's state; the active bin's entry is stale while `state`
+    /// holds it.
+    #[serde(default)]
+    bins: Vec<BinState>,
+    /// The bin `state` belongs to.
+    #[serde(default)]
+    active_bin: usize,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// The bin of `pitch_deg` among `bins` equal parts of `[min_deg, max_deg]`; a pitch outside the
+/// range goes to the nearest end bin.
+pub fn pitch_bin(pitch_deg: f64, min_deg: f64, max_deg: f64, bins: u32) -> usize {
+    let bins = bins.max(1) as usize;
+    let width = (max_deg - min_deg) / bins as f64;
+    if width.is_nan() || width <= 0.0 || !pitch_deg.is_finite() {
+        return 0;
+    }
+    (((pitch_deg - min_deg) / width).floor().max(0.0) as usize).min(bins - 1)
 }
 
 impl ModularLearning {
     pub fn new(config: &ModularConfig) -> Self {
+        let pitch_bins = config.pitch_bins.max(1);
         Self {
             kappa: config.kappa.max(1),
             end_to_end: config.end_to_end,
             recall: config.recall,
-            frozen: None,
-            failures: 0,
+            state: BinState::default(),
             releases: 0,
-            frozen_successes: 0,
-            best: None,
-            free_failures: 0,
             recalls: 0,
+            pitch_bins,
+            share_vectors: config.share_vectors,
+            bins: vec![BinState::default(); pitch_bins as usize],
+            active_bin: 0,
         }
     }
 
-    /// Algorithm 1's flag: true while the DMP parameters are fixed.
+    /// Start-pitch bins with a state of their own.
+    pub fn pitch_bins(&self) -> u32 {
+        self.pitch_bins
+    }
+
+    /// Makes bin `bin` (of a start in that part of the pitch range) the one the next episode
+    /// uses and updates. With one bin it does nothing.
+    pub fn select_bin(&mut self, bin: usize) {
+        let n = self.pitch_bins.max(1) as usize;
+        let bin = bin.min(n - 1);
+        if n == 1 || bin == self.active_bin {
+            return;
+        }
+        // A snapshot from a run with fewer bins (or none recorded) gets fresh ones.
+        if self.bins.len() != n {
+            self.bins.resize(n, BinState::default());
+        }
+        let active = self.active_bin.min(n - 1);
+        self.bins[active] = std::mem::take(&mut self.state);
+        self.state = std::mem::take(&mut self.bins[bin]);
+        self.active_bin = bin;
+    }
+
+    /// The frozen vector of every bin (`None` where the bin's flag is not set).
+    pub fn frozen_vectors(&self) -> Vec<Option<[f64; DMP_PARAMS]>> {
+        let n = self.pitch_bins.max(1) as usize;
+        (0..n)
+            .map(|b| {
+                if b == self.active_bin {
+                    self.state.frozen
+                } else {
+                    self.bins.get(b).and_then(|s| s.frozen)
+                }
+            })
+            .collect()
+    }
+
+    /// Algorithm 1's flag (of the active bin): true while the DMP parameters are fixed.
     pub fn is_frozen(&self) -> bool {
-        self.frozen.is_some()
+        self.state.frozen.is_some()
     }
 
     pub fn consecutive_failures(&self) -> u32 {
-        self.failures
+        self.state.failures
     }
 
     pub fn releases(&self) -> u32 {
@@ -83,18 +164,20 @@ impl ModularLearning {
         self.recalls
     }
 
-    /// Sets the flag with `params` as the frozen parameters, as a success with them would (the
-    /// failure counter restarts). `learner eval --dmp` evaluates a given vector with it; in
-    /// evaluation mode no episode releases it.
+    /// Sets the flag of every bin with `params` as the frozen parameters, as a success with them
+    /// would (the failure counters restart). `learner eval --dmp` evaluates a given vector with
+    /// it; in evaluation mode no episode releases it.
     pub fn freeze(&mut self, params: [f64; DMP_PARAMS]) {
-        self.frozen = Some(params);
-        self.failures = 0;
-        self.free_failures = 0;
+        for s in std::iter::once(&mut self.state).chain(self.bins.iter_mut()) {
+            s.frozen = Some(params);
+            s.failures = 0;
+            s.free_failures = 0;
+        }
     }
 
     /// The DMP parameters an episode uses: the frozen ones if the flag is set, else the agent's.
     pub fn episode_params(&self, proposed: &[f64; DMP_PARAMS]) -> [f64; DMP_PARAMS] {
-        self.frozen.unwrap_or(*proposed)
+        self.state.frozen.unwrap_or(*proposed)
     }
 
     /// Algorithm 1, lines 14-23, at the end of an episode that used `params`; with `recall`
@@ -103,37 +186,52 @@ impl ModularLearning {
         if self.end_to_end {
             return;
         }
+        let s = &mut self.state;
         if success {
-            if self.frozen.is_some() {
-                self.frozen_successes += 1;
-            } else {
-                self.frozen_successes = 1;
-            }
-            self.frozen = Some(*params);
-            self.failures = 0;
-            self.free_failures = 0;
-        } else if let Some(vector) = self.frozen {
-            self.failures += 1;
-            if self.failures >= self.kappa {
-                if self.frozen_successes >= RECALL_MIN_SUCCESSES
-                    && self.best.is_none_or(|(_, n)| self.frozen_successes >= n)
-                {
-                    self.best = Some((vector, self.frozen_successes));
+            if s.frozen.is_none() && self.share_vectors {
+                let n = self.pitch_bins.max(1) as usize;
+                if self.bins.len() != n {
+                    self.bins.resize(n, BinState::default());
                 }
-                self.frozen = None;
-                self.failures = 0;
-                self.free_failures = 0;
+                for (b, other) in self.bins.iter_mut().enumerate() {
+                    if b != self.active_bin && other.frozen.is_none() {
+                        other.frozen = Some(*params);
+                        other.failures = 0;
+                        other.free_failures = 0;
+                        other.frozen_successes = 0;
+                    }
+                }
+            }
+            if s.frozen.is_some() {
+                s.frozen_successes += 1;
+            } else {
+                s.frozen_successes = 1;
+            }
+            s.frozen = Some(*params);
+            s.failures = 0;
+            s.free_failures = 0;
+        } else if let Some(vector) = s.frozen {
+            s.failures += 1;
+            if s.failures >= self.kappa {
+                if s.frozen_successes >= RECALL_MIN_SUCCESSES
+                    && s.best.is_none_or(|(_, n)| s.frozen_successes >= n)
+                {
+                    s.best = Some((vector, s.frozen_successes));
+                }
+                s.frozen = None;
+                s.failures = 0;
+                s.free_failures = 0;
                 self.releases += 1;
             }
         } else if self.recall > 0 {
-            self.free_failures += 1;
-            if let Some((vector, successes)) = self.best
-                && self.free_failures >= self.recall
+            s.free_failures += 1;
+            if let Some((vector, successes)) = s.best
+                && s.free_failures >= self.recall
             {
-                self.frozen = Some(vector);
-                self.frozen_successes = successes;
-                self.failures = 0;
-                self.free_failures = 0;
+                s.frozen = Some(vector);
+                s.frozen_successes = successes;
+                s.failures = 0;
+                s.free_failures = 0;
                 self.recalls += 1;
             }
         }
@@ -149,6 +247,8 @@ mod tests {
             end_to_end,
             kappa,
             recall: 0,
+            pitch_bins: 1,
+            share_vectors: true,
         }
     }
 
@@ -187,6 +287,8 @@ mod tests {
             end_to_end: false,
             kappa: 2,
             recall: 3,
+            pitch_bins: 1,
+            share_vectors: true,
         });
         let good = [0.4; DMP_PARAMS];
         let lucky = [-0.6; DMP_PARAMS];
@@ -234,6 +336,8 @@ mod tests {
             end_to_end: false,
             kappa: 1,
             recall,
+            pitch_bins: 1,
+            share_vectors: true,
         });
         for _ in 0..successes {
             m.end_episode(true, &[0.4; DMP_PARAMS]);
@@ -265,5 +369,148 @@ mod tests {
         m.end_episode(true, &[0.1; DMP_PARAMS]);
         assert!(!m.is_frozen());
         assert_eq!(m.episode_params(&[0.5; DMP_PARAMS]), [0.5; DMP_PARAMS]);
+    }
+
+    #[test]
+    fn pitch_bins_split_the_range_evenly() {
+        assert_eq!(pitch_bin(10.0, 10.0, 30.0, 2), 0);
+        assert_eq!(pitch_bin(19.9, 10.0, 30.0, 2), 0);
+        assert_eq!(pitch_bin(20.0, 10.0, 30.0, 2), 1);
+        assert_eq!(
+            pitch_bin(30.0, 10.0, 30.0, 2),
+            1,
+            "the top end is in the last bin"
+        );
+        assert_eq!(pitch_bin(35.0, 10.0, 30.0, 2), 1);
+        assert_eq!(pitch_bin(5.0, 10.0, 30.0, 2), 0);
+        assert_eq!(pitch_bin(25.0, 10.0, 30.0, 4), 3);
+        assert_eq!(pitch_bin(25.0, 10.0, 30.0, 1), 0);
+        assert_eq!(pitch_bin(f64::NAN, 10.0, 30.0, 2), 0);
+        assert_eq!(
+            pitch_bin(20.0, 20.0, 20.0, 2),
+            0,
+            "an empty range has one bin"
+        );
+    }
+
+    #[test]
+    fn each_pitch_bin_freezes_and_releases_on_its_own() {
+        let mut m = ModularLearning::new(&ModularConfig {
+            end_to_end: false,
+            kappa: 2,
+            recall: 0,
+            pitch_bins: 2,
+            share_vectors: false,
+        });
+        let low = [0.2; DMP_PARAMS];
+        let high = [-0.3; DMP_PARAMS];
+        let proposal = [0.9; DMP_PARAMS];
+        m.select_bin(0);
+        m.end_episode(true, &low);
+        assert!(m.is_frozen());
+        m.select_bin(1);
+        assert!(!m.is_frozen(), "bin 1 has seen no success");
+        assert_eq!(m.episode_params(&proposal), proposal);
+        // Two failures in bin 1 while free neither freeze it nor count against bin 0.
+        m.end_episode(false, &proposal);
+        m.end_episode(false, &proposal);
+        m.end_episode(true, &high);
+        assert_eq!(m.frozen_vectors(), vec![Some(low), Some(high)]);
+        // One failure in each bin: below kappa in both, so both stay frozen.
+        m.end_episode(false, &high);
+        m.select_bin(0);
+        assert_eq!(m.episode_params(&proposal), low);
+        m.end_episode(false, &low);
+        assert_eq!(m.consecutive_failures(), 1);
+        m.select_bin(1);
+        assert_eq!(m.consecutive_failures(), 1);
+        m.end_episode(false, &high);
+        assert_eq!(m.frozen_vectors(), vec![Some(low), None]);
+        assert_eq!(m.releases(), 1);
+        m.select_bin(0);
+        assert_eq!(m.episode_params(&proposal), low);
+    }
+
+    #[test]
+    fn one_bin_ignores_bin_selection() {
+        let mut one = ModularLearning::new(&config(2, false));
+        let reference = one.clone();
+        one.select_bin(1);
+        assert_eq!(one, reference);
+        one.end_episode(true, &[0.1; DMP_PARAMS]);
+        one.select_bin(3);
+        assert!(one.is_frozen());
+    }
+
+    #[test]
+    fn freeze_sets_every_bin() {
+        let mut m = ModularLearning::new(&ModularConfig {
+            end_to_end: false,
+            kappa: 2,
+            recall: 0,
+            pitch_bins: 3,
+            share_vectors: false,
+        });
+        let given = [0.5; DMP_PARAMS];
+        m.freeze(given);
+        assert_eq!(m.frozen_vectors(), vec![Some(given); 3]);
+        m.select_bin(2);
+        assert_eq!(m.episode_params(&[0.0; DMP_PARAMS]), given);
+    }
+
+    #[test]
+    fn a_snapshot_without_bins_restores_as_bin_zero() {
+        let mut old = ModularLearning::new(&config(3, false));
+        old.end_episode(true, &[0.25; DMP_PARAMS]);
+        let mut json = serde_json::to_value(&old).unwrap();
+        let map = json.as_object_mut().unwrap();
+        for key in ["pitch_bins", "bins", "active_bin"] {
+            map.remove(key);
+        }
+        map.insert("pitch_bins".into(), serde_json::json!(2));
+        let mut m: ModularLearning = serde_json::from_value(json).unwrap();
+        assert!(m.is_frozen());
+        m.select_bin(1);
+        assert!(!m.is_frozen());
+        m.select_bin(0);
+        assert_eq!(m.episode_params(&[0.0; DMP_PARAMS]), [0.25; DMP_PARAMS]);
+    }
+
+    #[test]
+    fn a_shared_vector_is_tried_and_released_per_bin() {
+        let mut m = ModularLearning::new(&ModularConfig {
+            end_to_end: false,
+            kappa: 2,
+            recall: 0,
+            pitch_bins: 3,
+            share_vectors: true,
+        });
+        let found = [0.3; DMP_PARAMS];
+        let other = [-0.8; DMP_PARAMS];
+        let proposal = [0.9; DMP_PARAMS];
+        m.select_bin(1);
+        m.end_episode(true, &found);
+        assert_eq!(
+            m.frozen_vectors(),
+            vec![Some(found); 3],
+            "shared with the empty bins"
+        );
+        // Bin 0 releases it after kappa failures; bin 2 keeps it.
+        m.select_bin(0);
+        m.end_episode(false, &found);
+        m.end_episode(false, &found);
+        assert_eq!(m.frozen_vectors(), vec![None, Some(found), Some(found)]);
+        // Successes with a frozen vector share nothing: bin 0 keeps searching.
+        m.select_bin(1);
+        m.end_episode(true, &found);
+        assert_eq!(m.frozen_vectors()[0], None);
+        // A new vector found in bin 0 goes to no bin that has one.
+        m.select_bin(0);
+        assert_eq!(m.episode_params(&proposal), proposal);
+        m.end_episode(true, &other);
+        assert_eq!(
+            m.frozen_vectors(),
+            vec![Some(other), Some(found), Some(found)]
+        );
     }
 }

@@ -517,6 +517,17 @@ pub struct ModularConfig {
     /// after a release, when none of the actor's new proposals inserts (docs/learning.md,
     /// "Recall").
     pub recall: u32,
+    /// Start-pitch bins, each with its own Algorithm 1 state (flag, failure counter, frozen
+    /// vector, recall's best): the task's pitch range split into this many equal parts, and an
+    /// episode uses and updates the state of the bin its start falls in. 1 (the default) is
+    /// Algorithm 1 as the paper has it. Not in the paper: on plug, one frozen vector served half
+    /// of the pitch range in most seeds (docs/learning.md, "Pitch bins").
+    pub pitch_bins: u32,
+    /// With `pitch_bins` > 1: a vector a bin freezes after a success with the actor's proposal
+    /// is frozen as well in every bin that has none, which then keeps or releases it by its own
+    /// episodes. Without it, a vector that inserts from every start but was found from a
+    /// low-pitch one was never tried from high-pitch starts (docs/learning.md, "Pitch bins").
+    pub share_vectors: bool,
 }
 
 impl Default for LearnerConfig {
@@ -654,6 +665,8 @@ impl Default for ModularConfig {
             end_to_end: false,
             kappa: 3,
             recall: 0,
+            pitch_bins: 1,
+            share_vectors: true,
         }
     }
 }
@@ -804,5 +817,6 @@ impl Validate for RewardConfig {
 impl Validate for ModularConfig {
     fn validate(&self, v: &mut Validator) {
         v.int_range("kappa", self.kappa.into(), 1, 1_000_000);
+        v.int_range("pitch_bins", self.pitch_bins.into(), 1, 16);
     }
 }
