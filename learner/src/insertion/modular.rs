@@ -123,14 +123,20 @@ impl ModularLearning {
         if n == 1 || bin == self.active_bin {
             return;
         }
-        // A snapshot from a run with fewer bins (or none recorded) gets fresh ones.
-        if self.bins.len() != n {
-            self.bins.resize(n, BinState::default());
-        }
+        self.fit_bins();
         let active = self.active_bin.min(n - 1);
         self.bins[active] = std::mem::take(&mut self.state);
         self.state = std::mem::take(&mut self.bins[bin]);
         self.active_bin = bin;
+    }
+
+    /// One stored state per bin: a snapshot from a run with fewer bins (or none recorded) gets
+    /// fresh ones.
+    fn fit_bins(&mut self) {
+        let n = self.pitch_bins.max(1) as usize;
+        if self.bins.len() != n {
+            self.bins.resize(n, BinState::default());
+        }
     }
 
     /// The frozen vector of every bin (`None` where the bin's flag is not set).
@@ -186,13 +192,10 @@ impl ModularLearning {
         if self.end_to_end {
             return;
         }
+        self.fit_bins();
         let s = &mut self.state;
         if success {
             if s.frozen.is_none() && self.share_vectors {
-                let n = self.pitch_bins.max(1) as usize;
-                if self.bins.len() != n {
-                    self.bins.resize(n, BinState::default());
-                }
                 for (b, other) in self.bins.iter_mut().enumerate() {
                     if b != self.active_bin && other.frozen.is_none() {
                         other.frozen = Some(*params);
@@ -371,6 +374,17 @@ mod tests {
         assert_eq!(m.episode_params(&[0.5; DMP_PARAMS]), [0.5; DMP_PARAMS]);
     }
 
+    /// Kappa 2, no recall, `pitch_bins` bins.
+    fn binned(pitch_bins: u32, share_vectors: bool) -> ModularLearning {
+        ModularLearning::new(&ModularConfig {
+            end_to_end: false,
+            kappa: 2,
+            recall: 0,
+            pitch_bins,
+            share_vectors,
+        })
+    }
+
     #[test]
     fn pitch_bins_split_the_range_evenly() {
         assert_eq!(pitch_bin(10.0, 10.0, 30.0, 2), 0);
@@ -395,13 +409,7 @@ mod tests {
 
     #[test]
     fn each_pitch_bin_freezes_and_releases_on_its_own() {
-        let mut m = ModularLearning::new(&ModularConfig {
-            end_to_end: false,
-            kappa: 2,
-            recall: 0,
-            pitch_bins: 2,
-            share_vectors: false,
-        });
+        let mut m = binned(2, false);
         let low = [0.2; DMP_PARAMS];
         let high = [-0.3; DMP_PARAMS];
         let proposal = [0.9; DMP_PARAMS];
@@ -444,13 +452,7 @@ mod tests {
 
     #[test]
     fn freeze_sets_every_bin() {
-        let mut m = ModularLearning::new(&ModularConfig {
-            end_to_end: false,
-            kappa: 2,
-            recall: 0,
-            pitch_bins: 3,
-            share_vectors: false,
-        });
+        let mut m = binned(3, false);
         let given = [0.5; DMP_PARAMS];
         m.freeze(given);
         assert_eq!(m.frozen_vectors(), vec![Some(given); 3]);
@@ -478,13 +480,7 @@ mod tests {
 
     #[test]
     fn a_shared_vector_is_tried_and_released_per_bin() {
-        let mut m = ModularLearning::new(&ModularConfig {
-            end_to_end: false,
-            kappa: 2,
-            recall: 0,
-            pitch_bins: 3,
-            share_vectors: true,
-        });
+        let mut m = binned(3, true);
         let found = [0.3; DMP_PARAMS];
         let other = [-0.8; DMP_PARAMS];
         let proposal = [0.9; DMP_PARAMS];
