@@ -102,11 +102,17 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 20;
     expected.hgcil.ensemble = 5;
     assert_eq!(usb, expected);
-    // learner-plug.toml keeps USB's reach on x but one skill policy and kappa 10.
+    // learner-plug.toml keeps USB's reach on x but one skill policy, kappa 10 and two pitch bins.
     let plug = load::<LearnerConfig>(root.join("learner-plug.toml")).unwrap();
     expected.modular.kappa = 10;
     expected.hgcil.ensemble = 1;
+    expected.modular.pitch_bins = 2;
     assert_eq!(plug, expected);
+    // plug-one-state.toml is learner-plug.toml before the pitch bins, as its results ran.
+    let results = root.join("../docs/results/usb-plug");
+    let one_state = load::<LearnerConfig>(results.join("plug-one-state.toml")).unwrap();
+    expected.modular.pitch_bins = 1;
+    assert_eq!(one_state, expected);
 }
 
 #[test]
