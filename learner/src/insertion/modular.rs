@@ -47,6 +47,16 @@ struct BinState {
     free_failures: u32,
 }
 
+impl BinState {
+    /// Freezes `vector` with fresh failure counters (Algorithm 1's flag set); the success count
+    /// is the caller's.
+    fn hold(&mut self, vector: [f64; DMP_PARAMS]) {
+        self.frozen = Some(vector);
+        self.failures = 0;
+        self.free_failures = 0;
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ModularLearning {
     kappa: u32,
@@ -175,9 +185,7 @@ impl ModularLearning {
     /// it; in evaluation mode no episode releases it.
     pub fn freeze(&mut self, params: [f64; DMP_PARAMS]) {
         for s in std::iter::once(&mut self.state).chain(self.bins.iter_mut()) {
-            s.frozen = Some(params);
-            s.failures = 0;
-            s.free_failures = 0;
+            s.hold(params);
         }
     }
 
@@ -198,9 +206,7 @@ impl ModularLearning {
             if s.frozen.is_none() && self.share_vectors {
                 for (b, other) in self.bins.iter_mut().enumerate() {
                     if b != self.active_bin && other.frozen.is_none() {
-                        other.frozen = Some(*params);
-                        other.failures = 0;
-                        other.free_failures = 0;
+                        other.hold(*params);
                         other.frozen_successes = 0;
                     }
                 }
@@ -210,9 +216,7 @@ impl ModularLearning {
             } else {
                 s.frozen_successes = 1;
             }
-            s.frozen = Some(*params);
-            s.failures = 0;
-            s.free_failures = 0;
+            s.hold(*params);
         } else if let Some(vector) = s.frozen {
             s.failures += 1;
             if s.failures >= self.kappa {
@@ -231,10 +235,8 @@ impl ModularLearning {
             if let Some((vector, successes)) = s.best
                 && s.free_failures >= self.recall
             {
-                s.frozen = Some(vector);
+                s.hold(vector);
                 s.frozen_successes = successes;
-                s.failures = 0;
-                s.free_failures = 0;
                 self.recalls += 1;
             }
         }
