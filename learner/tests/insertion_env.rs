@@ -214,6 +214,7 @@ fn restore_keeps_the_configured_kappa() {
             recall: 0,
             pitch_bins: 1,
             share_vectors: true,
+            mean_proposals: 0.0,
         });
         m.end_episode(true, &params);
         m.end_episode(false, &params);
@@ -226,6 +227,7 @@ fn restore_keeps_the_configured_kappa() {
         recall: 0,
         pitch_bins: 1,
         share_vectors: true,
+        mean_proposals: 0.0,
     }));
     env.restore(&snap).unwrap();
     assert_eq!(env.modular(), &driven(5));
@@ -371,6 +373,7 @@ fn each_start_sees_its_pitch_bins_flag() {
         pitch_bins: 2,
         // Sharing would freeze the vector in the high-pitch bin too.
         share_vectors: false,
+        mean_proposals: 0.0,
         ..ModularConfig::default()
     });
     modular.select_bin(0);
@@ -399,4 +402,42 @@ fn each_start_sees_its_pitch_bins_flag() {
         assert_eq!(obs[FROZEN_FLAG_INDEX], if frozen { 1.0 } else { 0.0 });
     }
     assert_eq!(env.modular().frozen_vectors(), vec![Some(params), None]);
+}
+
+/// `mean_proposals` reaches the trainer only at the first step of a free episode after a
+/// release: the environment asks for the actor's mean there and nowhere else.
+#[test]
+fn the_environment_asks_for_mean_proposals_only_at_a_released_first_step() {
+    let with = |modular: ModularLearning| {
+        LocalInsertionEnv::new(
+            sim::load_task("l-a2").unwrap(),
+            &ControllerConfig::default(),
+            RewardConfig::default(),
+            modular,
+            Box::new(GoalWithDmpParams),
+            1,
+        )
+        .unwrap()
+    };
+    let config = ModularConfig {
+        kappa: 1,
+        mean_proposals: 0.7,
+        ..ModularConfig::default()
+    };
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    let mut fresh = with(ModularLearning::new(&config));
+    fresh.reset(Some(2), &mut obs).unwrap();
+    assert_eq!(fresh.gated_mean_chance(), 0.0, "no release yet");
+
+    let mut released = ModularLearning::new(&config);
+    let params = [0.2; DMP_PARAMS];
+    released.end_episode(true, &params);
+    released.end_episode(false, &params);
+    assert_eq!(released.releases(), 1);
+    let mut env = with(released);
+    env.reset(Some(2), &mut obs).unwrap();
+    assert_eq!(env.gated_mean_chance(), 0.7, "the first step's proposal is read");
+    let action = vec![0.0f32; env.action_spec().dim()];
+    env.step(&action, &mut obs).unwrap();
+    assert_eq!(env.gated_mean_chance(), 0.0, "later steps read no proposal");
 }

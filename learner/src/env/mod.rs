@@ -98,6 +98,11 @@ pub trait Environment {
     fn action_gate(&self) -> Option<ActionGate> {
         None
     }
+    /// The chance that this step's gated dimensions should be the policy's deterministic
+    /// action (tanh of its mean) instead of a sample; 0 (the default): a sample.
+    fn gated_mean_chance(&self) -> f64 {
+        0.0
+    }
     /// True if the observation tells the agent how much of the episode is left, so the time
     /// limit is a real terminal state of the MDP the agent sees and the TD target must not
     /// bootstrap through it (Pardo et al. 2018, "Time Limits in Reinforcement Learning"): the

@@ -376,6 +376,16 @@ impl InsertionCore {
         self.step == 0 && self.subgoals.uses_dmp_params() && !self.modular.is_frozen()
     }
 
+    /// The chance that this step's DMP dimensions should be the actor's mean: at a first step
+    /// whose proposal Algorithm 1 reads, after its state released a vector (`mean_proposals`).
+    pub(crate) fn gated_mean_chance(&self) -> f64 {
+        if self.reads_dmp_params() && !self.evaluation {
+            self.modular.mean_proposal_chance()
+        } else {
+            0.0
+        }
+    }
+
     /// The gate of the DMP dimensions, for methods that have them.
     pub(crate) fn action_gate(&self) -> Option<crate::env::ActionGate> {
         self.subgoals
@@ -422,6 +432,7 @@ impl InsertionCore {
             "recall",
             "pitch_bins",
             "share_vectors",
+            "mean_proposals",
         ] {
             if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
                 m.insert(setting.to_owned(), v.clone());
@@ -542,6 +553,10 @@ impl Environment for LocalInsertionEnv {
 
     fn action_gate(&self) -> Option<crate::env::ActionGate> {
         self.core.action_gate()
+    }
+
+    fn gated_mean_chance(&self) -> f64 {
+        self.core.gated_mean_chance()
     }
 
     /// The observation carries the episode's progress (`PROGRESS_INDEX`).
@@ -682,6 +697,9 @@ impl Environment for InsertionEnv {
     }
     fn action_gate(&self) -> Option<crate::env::ActionGate> {
         both!(self, e => e.action_gate())
+    }
+    fn gated_mean_chance(&self) -> f64 {
+        both!(self, e => e.gated_mean_chance())
     }
     fn time_limit_is_terminal(&self) -> bool {
         both!(self, e => e.time_limit_is_terminal())

@@ -417,6 +417,10 @@ impl Environment for IpcInsertionEnv {
         self.core.action_gate()
     }
 
+    fn gated_mean_chance(&self) -> f64 {
+        self.core.gated_mean_chance()
+    }
+
     /// The observation carries the episode's progress (`super::env::PROGRESS_INDEX`).
     fn time_limit_is_terminal(&self) -> bool {
         true

@@ -45,6 +45,10 @@ struct BinState {
     /// Consecutive failures with free parameters since the last release or recall.
     #[serde(default)]
     free_failures: u32,
+    /// Releases of this state's vectors, for `mean_proposals` (named apart from the run's
+    /// `releases`, which the flattened active state sits beside in a snapshot).
+    #[serde(default)]
+    bin_releases: u32,
 }
 
 impl BinState {
@@ -86,6 +90,10 @@ pub struct ModularLearning {
     /// The bin `state` belongs to.
     #[serde(default)]
     active_bin: usize,
+    /// The chance that a free episode of a state that has released a vector takes the actor's
+    /// deterministic DMP parameters.
+    #[serde(default)]
+    mean_proposals: f64,
 }
 
 fn one() -> u32 {
@@ -117,6 +125,7 @@ impl ModularLearning {
             share_vectors: config.share_vectors,
             bins: vec![BinState::default(); pitch_bins as usize],
             active_bin: 0,
+            mean_proposals: config.mean_proposals.clamp(0.0, 1.0),
         }
     }
 
@@ -189,6 +198,19 @@ impl ModularLearning {
         }
     }
 
+    /// The chance that this episode's free DMP parameters should be the actor's deterministic
+    /// ones rather than a sample: `mean_proposals` once the active state has released a vector
+    /// and while it holds none, else 0. Before the first release the samples are the search
+    /// for a first vector; after it, the actor's mean has been trained on the episodes that
+    /// inserted (docs/learning.md, "Mean proposals").
+    pub fn mean_proposal_chance(&self) -> f64 {
+        if self.end_to_end || self.state.frozen.is_some() || self.state.bin_releases == 0 {
+            0.0
+        } else {
+            self.mean_proposals
+        }
+    }
+
     /// The DMP parameters an episode uses: the frozen ones if the flag is set, else the agent's.
     pub fn episode_params(&self, proposed: &[f64; DMP_PARAMS]) -> [f64; DMP_PARAMS] {
         self.state.frozen.unwrap_or(*proposed)
@@ -228,6 +250,7 @@ impl ModularLearning {
                 s.frozen = None;
                 s.failures = 0;
                 s.free_failures = 0;
+                s.bin_releases += 1;
                 self.releases += 1;
             }
         } else if self.recall > 0 {
@@ -254,6 +277,7 @@ mod tests {
             recall: 0,
             pitch_bins: 1,
             share_vectors: true,
+            mean_proposals: 0.0,
         }
     }
 
@@ -294,6 +318,7 @@ mod tests {
             recall: 3,
             pitch_bins: 1,
             share_vectors: true,
+            mean_proposals: 0.0,
         });
         let good = [0.4; DMP_PARAMS];
         let lucky = [-0.6; DMP_PARAMS];
@@ -343,6 +368,7 @@ mod tests {
             recall,
             pitch_bins: 1,
             share_vectors: true,
+            mean_proposals: 0.0,
         });
         for _ in 0..successes {
             m.end_episode(true, &[0.4; DMP_PARAMS]);
@@ -384,7 +410,50 @@ mod tests {
             recall: 0,
             pitch_bins,
             share_vectors,
+            mean_proposals: 0.0,
         })
+    }
+
+    #[test]
+    fn mean_proposals_only_after_a_release_of_the_episodes_own_state() {
+        let mut m = ModularLearning::new(&ModularConfig {
+            mean_proposals: 0.5,
+            ..ModularConfig {
+                kappa: 2,
+                pitch_bins: 2,
+                share_vectors: false,
+                ..ModularConfig::default()
+            }
+        });
+        let v = [0.3; DMP_PARAMS];
+        m.select_bin(0);
+        assert_eq!(m.mean_proposal_chance(), 0.0, "no release yet: samples");
+        m.end_episode(false, &v);
+        assert_eq!(m.mean_proposal_chance(), 0.0, "free failures are not releases");
+        m.end_episode(true, &v);
+        assert_eq!(m.mean_proposal_chance(), 0.0, "a frozen vector reads no proposal");
+        m.end_episode(false, &v);
+        m.end_episode(false, &v);
+        assert!(!m.is_frozen());
+        assert_eq!(m.mean_proposal_chance(), 0.5, "released: the mean half of the time");
+        m.select_bin(1);
+        assert_eq!(
+            m.mean_proposal_chance(),
+            0.0,
+            "the other bin has released nothing"
+        );
+        m.select_bin(0);
+        assert_eq!(m.mean_proposal_chance(), 0.5, "the bin keeps its count");
+        let restored: ModularLearning =
+            serde_json::from_value(serde_json::to_value(&m).unwrap()).unwrap();
+        assert_eq!(restored.mean_proposal_chance(), 0.5, "and so does a snapshot");
+        let mut e2e = ModularLearning::new(&ModularConfig {
+            end_to_end: true,
+            mean_proposals: 1.0,
+            ..ModularConfig::default()
+        });
+        e2e.end_episode(true, &v);
+        assert_eq!(e2e.mean_proposal_chance(), 0.0);
     }
 
     #[test]

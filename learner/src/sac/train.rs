@@ -100,6 +100,7 @@ impl<E: Environment> Trainer<E> {
             }
         } else {
             self.agent.act(&self.obs, false, &mut self.action);
+            self.mean_gated_dims();
             self.search_gated_dims();
         }
         self.env
@@ -148,6 +149,25 @@ impl<E: Environment> Trainer<E> {
             episode_return,
             update,
         })
+    }
+
+    /// Where the gate is open, replaces the gated dimensions of the behaviour action with the
+    /// actor's deterministic ones with the environment's `gated_mean_chance`. The random draw
+    /// is only made where that chance is positive, so a run without it is unchanged.
+    fn mean_gated_dims(&mut self) {
+        let Some(gate) = self.agent.gate.clone() else {
+            return;
+        };
+        let chance = self.env.gated_mean_chance();
+        if chance <= 0.0
+            || self.obs[gate.obs_index] < 0.5
+            || self.explore_rng.uniform(0.0, 1.0) >= chance as f32
+        {
+            return;
+        }
+        let mut mean = vec![0.0f32; self.action.len()];
+        self.agent.act(&self.obs, true, &mut mean);
+        self.action[gate.dims.clone()].copy_from_slice(&mean[gate.dims]);
     }
 
     /// With probability `gated_search`, where the action gate is open, replaces the gated
@@ -392,6 +412,68 @@ mod tests {
         assert!(u.iter().all(|a| (-1.0..=1.0).contains(a)));
         let below = u.iter().filter(|a| **a < 0.0).count();
         assert!((900..1100).contains(&below), "{below} of 2000 below 0");
+    }
+
+    /// Pendulum asking for the actor's mean in its gated dimensions with a set chance.
+    struct MeanPendulum(Pendulum, f64);
+
+    impl Environment for MeanPendulum {
+        fn name(&self) -> &str {
+            "mean-pendulum"
+        }
+        fn observation_spec(&self) -> &crate::env::BoxSpec {
+            self.0.observation_spec()
+        }
+        fn action_spec(&self) -> &crate::env::BoxSpec {
+            self.0.action_spec()
+        }
+        fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
+            self.0.reset(seed, obs)
+        }
+        fn step(
+            &mut self,
+            action: &[f32],
+            obs: &mut [f32],
+        ) -> Result<crate::env::Transition, EnvError> {
+            self.0.step(action, obs)
+        }
+        fn gated_mean_chance(&self) -> f64 {
+            self.1
+        }
+    }
+
+    /// Where the gate is open, the environment's `gated_mean_chance` of the behaviour actions
+    /// take their gated dimensions from tanh(mu); at 0 no random draw is made.
+    #[test]
+    fn gated_mean_chance_replaces_the_gated_dims_with_the_actors_mean() {
+        let mut tr = Trainer::new(MeanPendulum(Pendulum::new(0), 0.0), &tiny(), 0);
+        tr.agent.gate = Some(crate::env::ActionGate {
+            obs_index: 0,
+            dims: 0..1,
+        });
+        let mut mean = [0.0f32];
+        let draw = |tr: &mut Trainer<MeanPendulum>, gate: f32| {
+            tr.obs[0] = gate;
+            tr.action[0] = 2.0; // outside tanh's range: no actor output equals it
+            tr.mean_gated_dims();
+            tr.action[0]
+        };
+        let rng_before = tr.explore_rng.uniform(0.0, 1.0);
+        let mut again = Trainer::new(MeanPendulum(Pendulum::new(0), 0.0), &tiny(), 0);
+        assert_eq!(draw(&mut again, 1.0), 2.0, "chance 0 leaves the sample");
+        assert_eq!(
+            again.explore_rng.uniform(0.0, 1.0),
+            rng_before,
+            "chance 0 draws nothing from the exploration stream"
+        );
+        tr.env.1 = 1.0;
+        assert_eq!(draw(&mut tr, 0.0), 2.0, "a closed gate leaves the sample");
+        let a = draw(&mut tr, 1.0);
+        tr.agent.act(&tr.obs.clone(), true, &mut mean);
+        assert_eq!(a, mean[0], "chance 1: the deterministic action");
+        tr.env.1 = 0.5;
+        let replaced = (0..2000).filter(|_| draw(&mut tr, 1.0) != 2.0).count();
+        assert!((900..1100).contains(&replaced), "{replaced} of 2000 at 0.5");
     }
 
     /// Pendulum reporting its time limit as terminal, as an environment whose observation

@@ -528,6 +528,13 @@ pub struct ModularConfig {
     /// episodes. Without it, a vector that inserts from every start but was found from a
     /// low-pitch one was never tried from high-pitch starts (docs/learning.md, "Pitch bins").
     pub share_vectors: bool,
+    /// The chance that a free episode of an Algorithm 1 state (of the run, or of a pitch bin)
+    /// that has released a vector before takes the actor's deterministic DMP parameters
+    /// (tanh of its mean) instead of a sample from it (0: always a sample, as the paper). Not
+    /// in the paper: on plug, the high-pitch bin's noisy proposals after a release collided in
+    /// most episodes while the mean of one seed's actor inserted from those starts in
+    /// evaluation (docs/learning.md, "Mean proposals").
+    pub mean_proposals: f64,
 }
 
 impl Default for LearnerConfig {
@@ -667,6 +674,7 @@ impl Default for ModularConfig {
             recall: 0,
             pitch_bins: 1,
             share_vectors: true,
+            mean_proposals: 0.0,
         }
     }
 }
@@ -818,5 +826,6 @@ impl Validate for ModularConfig {
     fn validate(&self, v: &mut Validator) {
         v.int_range("kappa", self.kappa.into(), 1, 1_000_000);
         v.int_range("pitch_bins", self.pitch_bins.into(), 1, 16);
+        v.range("mean_proposals", self.mean_proposals, 0.0, 1.0);
     }
 }
