@@ -436,7 +436,11 @@ fn the_environment_asks_for_mean_proposals_only_at_a_released_first_step() {
     assert_eq!(released.releases(), 1);
     let mut env = with(released);
     env.reset(Some(2), &mut obs).unwrap();
-    assert_eq!(env.gated_mean_chance(), 0.7, "the first step's proposal is read");
+    assert_eq!(
+        env.gated_mean_chance(),
+        0.7,
+        "the first step's proposal is read"
+    );
     let action = vec![0.0f32; env.action_spec().dim()];
     env.step(&action, &mut obs).unwrap();
     assert_eq!(env.gated_mean_chance(), 0.0, "later steps read no proposal");

@@ -429,13 +429,25 @@ mod tests {
         m.select_bin(0);
         assert_eq!(m.mean_proposal_chance(), 0.0, "no release yet: samples");
         m.end_episode(false, &v);
-        assert_eq!(m.mean_proposal_chance(), 0.0, "free failures are not releases");
+        assert_eq!(
+            m.mean_proposal_chance(),
+            0.0,
+            "free failures are not releases"
+        );
         m.end_episode(true, &v);
-        assert_eq!(m.mean_proposal_chance(), 0.0, "a frozen vector reads no proposal");
+        assert_eq!(
+            m.mean_proposal_chance(),
+            0.0,
+            "a frozen vector reads no proposal"
+        );
         m.end_episode(false, &v);
         m.end_episode(false, &v);
         assert!(!m.is_frozen());
-        assert_eq!(m.mean_proposal_chance(), 0.5, "released: the mean half of the time");
+        assert_eq!(
+            m.mean_proposal_chance(),
+            0.5,
+            "released: the mean half of the time"
+        );
         m.select_bin(1);
         assert_eq!(
             m.mean_proposal_chance(),
@@ -446,7 +458,11 @@ mod tests {
         assert_eq!(m.mean_proposal_chance(), 0.5, "the bin keeps its count");
         let restored: ModularLearning =
             serde_json::from_value(serde_json::to_value(&m).unwrap()).unwrap();
-        assert_eq!(restored.mean_proposal_chance(), 0.5, "and so does a snapshot");
+        assert_eq!(
+            restored.mean_proposal_chance(),
+            0.5,
+            "and so does a snapshot"
+        );
         let mut e2e = ModularLearning::new(&ModularConfig {
             end_to_end: true,
             mean_proposals: 1.0,
