@@ -8,12 +8,26 @@ use shared::Pose;
 use shared::config::{ControllerConfig, ModularConfig, RewardConfig};
 
 fn env_with(task: &str, subgoals: Box<dyn SubgoalPolicy + Send>, seed: u64) -> LocalInsertionEnv {
-    let task = sim::load_task(task).unwrap();
-    LocalInsertionEnv::new(
+    env_with_modular(
         task,
+        ModularLearning::new(&ModularConfig::default()),
+        subgoals,
+        seed,
+    )
+}
+
+/// `env_with`, with Algorithm 1 in a given state.
+fn env_with_modular(
+    task: &str,
+    modular: ModularLearning,
+    subgoals: Box<dyn SubgoalPolicy + Send>,
+    seed: u64,
+) -> LocalInsertionEnv {
+    LocalInsertionEnv::new(
+        sim::load_task(task).unwrap(),
         &ControllerConfig::default(),
         RewardConfig::default(),
-        ModularLearning::new(&ModularConfig::default()),
+        modular,
         subgoals,
         seed,
     )
@@ -195,17 +209,7 @@ fn algorithm_1_state_survives_a_checkpoint() {
 /// counter, frozen parameters) comes from the snapshot.
 #[test]
 fn restore_keeps_the_configured_kappa() {
-    let with = |modular: ModularLearning| {
-        LocalInsertionEnv::new(
-            sim::load_task("l-a1").unwrap(),
-            &ControllerConfig::default(),
-            RewardConfig::default(),
-            modular,
-            Box::new(GoalAsSubgoal),
-            1,
-        )
-        .unwrap()
-    };
+    let with = |modular| env_with_modular("l-a1", modular, Box::new(GoalAsSubgoal), 1);
     let params: [f64; DMP_PARAMS] = std::array::from_fn(|i| 0.1 * i as f64 - 0.5);
     let driven = |kappa| {
         let mut m = ModularLearning::new(&ModularConfig {
@@ -408,17 +412,7 @@ fn each_start_sees_its_pitch_bins_flag() {
 /// release: the environment asks for the actor's mean there and nowhere else.
 #[test]
 fn the_environment_asks_for_mean_proposals_only_at_a_released_first_step() {
-    let with = |modular: ModularLearning| {
-        LocalInsertionEnv::new(
-            sim::load_task("l-a2").unwrap(),
-            &ControllerConfig::default(),
-            RewardConfig::default(),
-            modular,
-            Box::new(GoalWithDmpParams),
-            1,
-        )
-        .unwrap()
-    };
+    let with = |modular| env_with_modular("l-a2", modular, Box::new(GoalWithDmpParams), 1);
     let config = ModularConfig {
         kappa: 1,
         mean_proposals: 0.7,

@@ -414,31 +414,50 @@ mod tests {
         assert!((900..1100).contains(&below), "{below} of 2000 below 0");
     }
 
-    /// Pendulum asking for the actor's mean in its gated dimensions with a set chance.
-    struct MeanPendulum(Pendulum, f64);
+    /// Pendulum with the environment hooks a test sets: a time limit reported as terminal (as
+    /// an environment whose observation carries the time left does), and a chance of asking for
+    /// the actor's mean in the gated dimensions.
+    struct HookedPendulum {
+        inner: Pendulum,
+        time_limit_is_terminal: bool,
+        gated_mean_chance: f64,
+    }
 
-    impl Environment for MeanPendulum {
+    impl HookedPendulum {
+        fn new(time_limit_is_terminal: bool, gated_mean_chance: f64) -> Self {
+            Self {
+                inner: Pendulum::new(0),
+                time_limit_is_terminal,
+                gated_mean_chance,
+            }
+        }
+    }
+
+    impl Environment for HookedPendulum {
         fn name(&self) -> &str {
-            "mean-pendulum"
+            "hooked-pendulum"
         }
         fn observation_spec(&self) -> &crate::env::BoxSpec {
-            self.0.observation_spec()
+            self.inner.observation_spec()
         }
         fn action_spec(&self) -> &crate::env::BoxSpec {
-            self.0.action_spec()
+            self.inner.action_spec()
         }
         fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
-            self.0.reset(seed, obs)
+            self.inner.reset(seed, obs)
         }
         fn step(
             &mut self,
             action: &[f32],
             obs: &mut [f32],
         ) -> Result<crate::env::Transition, EnvError> {
-            self.0.step(action, obs)
+            self.inner.step(action, obs)
+        }
+        fn time_limit_is_terminal(&self) -> bool {
+            self.time_limit_is_terminal
         }
         fn gated_mean_chance(&self) -> f64 {
-            self.1
+            self.gated_mean_chance
         }
     }
 
@@ -446,70 +465,41 @@ mod tests {
     /// take their gated dimensions from tanh(mu); at 0 no random draw is made.
     #[test]
     fn gated_mean_chance_replaces_the_gated_dims_with_the_actors_mean() {
-        let mut tr = Trainer::new(MeanPendulum(Pendulum::new(0), 0.0), &tiny(), 0);
+        let mut tr = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
         tr.agent.gate = Some(crate::env::ActionGate {
             obs_index: 0,
             dims: 0..1,
         });
         let mut mean = [0.0f32];
-        let draw = |tr: &mut Trainer<MeanPendulum>, gate: f32| {
+        let draw = |tr: &mut Trainer<HookedPendulum>, gate: f32| {
             tr.obs[0] = gate;
             tr.action[0] = 2.0; // outside tanh's range: no actor output equals it
             tr.mean_gated_dims();
             tr.action[0]
         };
         let rng_before = tr.explore_rng.uniform(0.0, 1.0);
-        let mut again = Trainer::new(MeanPendulum(Pendulum::new(0), 0.0), &tiny(), 0);
+        let mut again = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
         assert_eq!(draw(&mut again, 1.0), 2.0, "chance 0 leaves the sample");
         assert_eq!(
             again.explore_rng.uniform(0.0, 1.0),
             rng_before,
             "chance 0 draws nothing from the exploration stream"
         );
-        tr.env.1 = 1.0;
+        tr.env.gated_mean_chance = 1.0;
         assert_eq!(draw(&mut tr, 0.0), 2.0, "a closed gate leaves the sample");
         let a = draw(&mut tr, 1.0);
         tr.agent.act(&tr.obs.clone(), true, &mut mean);
         assert_eq!(a, mean[0], "chance 1: the deterministic action");
-        tr.env.1 = 0.5;
+        tr.env.gated_mean_chance = 0.5;
         let replaced = (0..2000).filter(|_| draw(&mut tr, 1.0) != 2.0).count();
         assert!((900..1100).contains(&replaced), "{replaced} of 2000 at 0.5");
-    }
-
-    /// Pendulum reporting its time limit as terminal, as an environment whose observation
-    /// carries the time left does.
-    struct TimedPendulum(Pendulum);
-
-    impl Environment for TimedPendulum {
-        fn name(&self) -> &str {
-            "timed-pendulum"
-        }
-        fn observation_spec(&self) -> &crate::env::BoxSpec {
-            self.0.observation_spec()
-        }
-        fn action_spec(&self) -> &crate::env::BoxSpec {
-            self.0.action_spec()
-        }
-        fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), EnvError> {
-            self.0.reset(seed, obs)
-        }
-        fn step(
-            &mut self,
-            action: &[f32],
-            obs: &mut [f32],
-        ) -> Result<crate::env::Transition, EnvError> {
-            self.0.step(action, obs)
-        }
-        fn time_limit_is_terminal(&self) -> bool {
-            true
-        }
     }
 
     /// An environment whose observation carries the time left: its time limit is stored as
     /// terminal (no bootstrap), and only there.
     #[test]
     fn time_limit_is_terminal_when_the_environment_says_so() {
-        let mut tr = Trainer::new(TimedPendulum(Pendulum::new(0)), &tiny(), 0);
+        let mut tr = Trainer::new(HookedPendulum::new(true, 0.0), &tiny(), 0);
         for _ in 0..400 {
             tr.step().unwrap();
         }
