@@ -377,7 +377,6 @@ fn each_start_sees_its_pitch_bins_flag() {
         pitch_bins: 2,
         // Sharing would freeze the vector in the high-pitch bin too.
         share_vectors: false,
-        mean_proposals: 0.0,
         ..ModularConfig::default()
     });
     modular.select_bin(0);

@@ -417,13 +417,11 @@ mod tests {
     #[test]
     fn mean_proposals_only_after_a_release_of_the_episodes_own_state() {
         let mut m = ModularLearning::new(&ModularConfig {
+            kappa: 2,
+            pitch_bins: 2,
+            share_vectors: false,
             mean_proposals: 0.5,
-            ..ModularConfig {
-                kappa: 2,
-                pitch_bins: 2,
-                share_vectors: false,
-                ..ModularConfig::default()
-            }
+            ..ModularConfig::default()
         });
         let v = [0.3; DMP_PARAMS];
         m.select_bin(0);

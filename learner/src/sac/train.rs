@@ -155,14 +155,14 @@ impl<E: Environment> Trainer<E> {
     /// actor's deterministic ones with the environment's `gated_mean_chance`. The random draw
     /// is only made where that chance is positive, so a run without it is unchanged.
     fn mean_gated_dims(&mut self) {
+        let chance = self.env.gated_mean_chance();
+        if chance <= 0.0 {
+            return;
+        }
         let Some(gate) = self.agent.gate.clone() else {
             return;
         };
-        let chance = self.env.gated_mean_chance();
-        if chance <= 0.0
-            || self.obs[gate.obs_index] < 0.5
-            || self.explore_rng.uniform(0.0, 1.0) >= chance as f32
-        {
+        if self.obs[gate.obs_index] < 0.5 || self.explore_rng.uniform(0.0, 1.0) >= chance as f32 {
             return;
         }
         let mut mean = vec![0.0f32; self.action.len()];
