@@ -102,14 +102,22 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 20;
     expected.hgcil.ensemble = 5;
     assert_eq!(usb, expected);
-    // learner-plug.toml keeps USB's reach on x but one skill policy, kappa 10 and two pitch bins.
+    // learner-plug.toml keeps USB's reach on x but one skill policy, kappa 10, two pitch bins
+    // and mean proposals after a release; plug-mean.toml, with which its results ran, is the same.
     let plug = load::<LearnerConfig>(root.join("learner-plug.toml")).unwrap();
     expected.modular.kappa = 10;
     expected.hgcil.ensemble = 1;
     expected.modular.pitch_bins = 2;
+    expected.modular.mean_proposals = 0.5;
     assert_eq!(plug, expected);
-    // plug-one-state.toml is learner-plug.toml before the pitch bins, as its results ran.
     let results = root.join("../docs/results/usb-plug");
+    let mean = load::<LearnerConfig>(results.join("plug-mean.toml")).unwrap();
+    assert_eq!(mean, expected);
+    // The earlier plug configs, as their results ran: plug-bins-share.toml before mean
+    // proposals, plug-one-state.toml before the pitch bins.
+    expected.modular.mean_proposals = 0.0;
+    let share = load::<LearnerConfig>(results.join("plug-bins-share.toml")).unwrap();
+    assert_eq!(share, expected);
     let one_state = load::<LearnerConfig>(results.join("plug-one-state.toml")).unwrap();
     expected.modular.pitch_bins = 1;
     assert_eq!(one_state, expected);
