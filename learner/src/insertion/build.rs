@@ -84,6 +84,26 @@ pub fn build_env(
 ) -> anyhow::Result<LocalInsertionEnv> {
     let task = sim::load_task(&cfg.task)?;
     let subgoals = subgoal_policy(cfg, &task)?;
+    build_env_with(cfg, controller_cfg, task, subgoals)
+}
+
+/// [`build_env`] with an IL agent already built for `cfg` (see
+/// [`super::subgoal::SubgoalPolicy::fresh_copy`]): a second environment of a run without
+/// training its skill policies again.
+pub fn build_env_with_subgoals(
+    cfg: &LearnerConfig,
+    controller_cfg: &ControllerConfig,
+    subgoals: Box<dyn SubgoalPolicy + Send>,
+) -> anyhow::Result<LocalInsertionEnv> {
+    build_env_with(cfg, controller_cfg, sim::load_task(&cfg.task)?, subgoals)
+}
+
+fn build_env_with(
+    cfg: &LearnerConfig,
+    controller_cfg: &ControllerConfig,
+    task: TaskConfig,
+    subgoals: Box<dyn SubgoalPolicy + Send>,
+) -> anyhow::Result<LocalInsertionEnv> {
     LocalInsertionEnv::new(
         task,
         controller_cfg,

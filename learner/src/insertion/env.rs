@@ -116,7 +116,7 @@ pub fn nominal_action(dim: usize, selection: &[f64; 6]) -> Vec<f64> {
 pub(crate) struct InsertionCore {
     pub(crate) task: TaskConfig,
     reward_cfg: RewardConfig,
-    subgoals: Box<dyn SubgoalPolicy + Send>,
+    pub(crate) subgoals: Box<dyn SubgoalPolicy + Send>,
     pub(crate) modular: ModularLearning,
     pub(crate) obs_spec: BoxSpec,
     pub(crate) act_spec: BoxSpec,
@@ -489,6 +489,11 @@ impl LocalInsertionEnv {
         &self.core.modular
     }
 
+    /// See [`SubgoalPolicy::fresh_copy`]: this environment's IL agent as it was built.
+    pub fn fresh_subgoals(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        self.core.subgoals.fresh_copy()
+    }
+
     /// See [`ModularLearning::freeze`].
     pub fn freeze_dmp(&mut self, params: [f64; DMP_PARAMS]) {
         self.core.modular.freeze(params);
@@ -652,6 +657,10 @@ impl InsertionEnv {
     }
     pub fn modular(&self) -> &ModularLearning {
         both!(self, e => e.modular())
+    }
+    /// See [`SubgoalPolicy::fresh_copy`].
+    pub fn fresh_subgoals(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        both!(self, e => e.fresh_subgoals())
     }
     /// See [`ModularLearning::freeze`].
     pub fn freeze_dmp(&mut self, params: [f64; DMP_PARAMS]) {

@@ -183,6 +183,23 @@ impl SubgoalPolicy for AdmpAgent {
     fn subgoal(&mut self, pose: &Pose, goal: &Pose) -> Pose {
         self.policy.subgoal(pose, goal)
     }
+
+    fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        // The fine-tuned policies are left behind: a fresh agent holds the base policy in
+        // force and has adapted for nothing, and the first episode fine-tunes as it would.
+        Ok(Some(Box::new(Self {
+            admp: self.admp.clone(),
+            variant: self.variant,
+            relative_starts: self.relative_starts.clone(),
+            base: self.base.duplicate()?,
+            policy: self.base.duplicate()?,
+            adapted_for: None,
+            previous: None,
+            hgcil: self.hgcil.clone(),
+            seed: self.seed,
+            label: self.label.clone(),
+        })))
+    }
 }
 
 /// DEMO: the skill policy trained on the new task's own demonstrations.
@@ -214,5 +231,89 @@ impl SubgoalPolicy for DemoAgent {
     }
     fn subgoal(&mut self, pose: &Pose, goal: &Pose) -> Pose {
         self.policy.subgoal(pose, goal)
+    }
+    fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        Ok(Some(Box::new(Self {
+            policy: self.policy.duplicate()?,
+        })))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    /// Quick to train: two demonstrations, a small network, a few epochs.
+    fn small_hgcil() -> HgcilConfig {
+        HgcilConfig {
+            profile_len: 40,
+            window_goal: 39,
+            window_subgoal: 2,
+            hidden: vec![32, 32],
+            max_epochs: 3,
+            patience: 3,
+            finetune_steps: 20,
+            ensemble: 2,
+            ..HgcilConfig::default()
+        }
+    }
+
+    fn pose(x_mm: f64, z_mm: f64, pitch_deg: f64) -> Pose {
+        Pose::new(
+            Vector3::new(x_mm * 1e-3, 0.0, z_mm * 1e-3),
+            UnitQuaternion::from_euler_angles(0.0, pitch_deg.to_radians(), 0.0),
+        )
+    }
+
+    fn subgoals(agent: &mut dyn SubgoalPolicy, goal: &Pose) -> Vec<[f64; 6]> {
+        [
+            pose(-30.0, 20.0, 15.0),
+            pose(-10.0, 5.0, 5.0),
+            pose(-2.0, 1.0, 0.0),
+        ]
+        .iter()
+        .map(|p| agent.subgoal(p, goal).to_ur())
+        .collect()
+    }
+
+    /// The validation environment's IL agent is a fresh copy of the training one: it answers
+    /// as an agent built again from the same demonstrations and seed, before and after an
+    /// episode adapts it, and carries none of the adaptation the original went through.
+    #[test]
+    fn a_fresh_copy_is_the_agent_built_again() {
+        let base = sim::load_task("l-a1").unwrap();
+        let demos = expert_demonstrations(&base, 2, 3).unwrap();
+        let hgcil = small_hgcil();
+        let dmp = DmpConfig::default();
+        let build = || AdmpAgent::new(&demos, Variant::Both, &dmp, &hgcil, 11).unwrap();
+        let goal = Pose::from_translation(0.0, 0.0, 0.0);
+        let start = pose(-35.0, 25.0, 20.0);
+        let held_back = [
+            -1.0, 0.3, 0.0, 0.5, -0.5, 0.2, 0.8, -0.3, 0.1, -0.6, 0.4, 0.0,
+        ];
+
+        let mut trained = build();
+        let built = subgoals(&mut trained, &goal);
+        trained.begin_episode(&start, &goal, &held_back).unwrap();
+        let adapted = subgoals(&mut trained, &goal);
+        assert_ne!(adapted, built, "the adaptation changes nothing to compare");
+
+        let mut copy = trained.fresh_copy().unwrap().expect("ADMP agents copy");
+        let mut again = build();
+        assert_eq!(
+            subgoals(copy.as_mut(), &goal),
+            built,
+            "the copy kept an adaptation"
+        );
+        assert_eq!(subgoals(&mut again, &goal), built);
+
+        let other = [0.5; DMP_PARAMS];
+        copy.begin_episode(&start, &goal, &other).unwrap();
+        again.begin_episode(&start, &goal, &other).unwrap();
+        let copied = subgoals(copy.as_mut(), &goal);
+        assert_eq!(copied, subgoals(&mut again, &goal));
+        assert_ne!(copied, built);
+        assert_eq!(copy.name(), again.name());
     }
 }

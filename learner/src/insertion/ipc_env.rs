@@ -150,6 +150,11 @@ impl IpcInsertionEnv {
         &self.core.modular
     }
 
+    /// See [`SubgoalPolicy::fresh_copy`]: this environment's IL agent as it was built.
+    pub fn fresh_subgoals(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        self.core.subgoals.fresh_copy()
+    }
+
     /// See [`ModularLearning::freeze`].
     pub fn freeze_dmp(&mut self, params: [f64; DMP_PARAMS]) {
         self.core.modular.freeze(params);

@@ -24,6 +24,13 @@ pub trait SubgoalPolicy {
     ) -> anyhow::Result<()>;
     /// The subgoal for the current pose (once per RL step).
     fn subgoal(&mut self, pose: &Pose, goal: &Pose) -> Pose;
+    /// A copy of the policy as it was built, before any episode adapted it: what building it
+    /// again from the same demonstrations and seed gives, without training it again. A run's
+    /// validation environment starts from it (an ADMP agent's skill policies take 40-300 s to
+    /// train on this project's 2-core machine). `None` where a policy cannot be copied.
+    fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        Ok(None)
+    }
 }
 
 /// No trajectory learning: the subgoal is the goal.
@@ -42,6 +49,9 @@ impl SubgoalPolicy for GoalAsSubgoal {
     }
     fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
         *goal
+    }
+    fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        Ok(Some(Box::new(Self)))
     }
 }
 

@@ -5,11 +5,13 @@
 //! `learner eval --policy` does) on a fixed set of validation start poses, split evenly
 //! over [`super::eval::start_groups`] as `learner eval` splits its trials, on a simulator of its
 //! own: the training environment's simulator, and with it every training episode, is untouched,
-//! so a run with validation is the run without it but for which policy lands in `best/`.
+//! so a run with validation is the run without it but for which policy lands in `best/`. Its IL
+//! agent is a fresh copy of the training environment's ([`super::subgoal::SubgoalPolicy::fresh_copy`]),
+//! not trained a second time.
 //! Algorithm 1's state (flag, frozen DMP parameters) is copied from the training environment at
 //! every check and not updated by it. Results go to `<run>/validation.csv`, one row per check.
 
-use super::build::build_insertion_env;
+use super::build::{build_env_with_subgoals, build_insertion_env};
 use super::env::InsertionEnv;
 use super::eval::{EvalActions, GroupResult, evaluate_groups};
 use super::run::{BestScore, EpisodeRow, write_csv};
@@ -192,10 +194,19 @@ impl Validation {
             .context("the training environment has no Algorithm 1 state to copy")?;
         let env = match &mut self.env {
             Some(env) => env,
-            None => self.env.insert(
-                build_insertion_env(&self.run_cfg, &self.controller_cfg)
-                    .context("building the validation environment")?,
-            ),
+            None => {
+                // The training environment's IL agent as it was built is the one a rebuild
+                // would train again (same demonstrations, same seed), in 40-300 s here.
+                let built = match trainer.env.fresh_subgoals()? {
+                    Some(subgoals) => {
+                        build_env_with_subgoals(&self.run_cfg, &self.controller_cfg, subgoals)
+                            .map(|env| InsertionEnv::Local(Box::new(env)))
+                    }
+                    None => build_insertion_env(&self.run_cfg, &self.controller_cfg),
+                };
+                self.env
+                    .insert(built.context("building the validation environment")?)
+            }
         };
         env.restore(&state)
             .context("copying Algorithm 1's state into the validation environment")?;
