@@ -255,6 +255,7 @@ mod tests {
             patience: 3,
             finetune_steps: 20,
             ensemble: 2,
+            dropout: 0.0,
             ..HgcilConfig::default()
         }
     }
@@ -278,42 +279,42 @@ mod tests {
     }
 
     /// The validation environment's IL agent is a fresh copy of the training one: it answers
-    /// as an agent built again from the same demonstrations and seed, before and after an
-    /// episode adapts it, and carries none of the adaptation the original went through.
+    /// as the agent did when it was built, carries none of the adaptation the original went
+    /// through since, and adapts to a DMP vector as the original does. (Building a second agent
+    /// to compare with would race other tests for libtorch's process-global generator, which
+    /// weight init draws from; without dropout a fine-tune draws nothing from it.)
     #[test]
-    fn a_fresh_copy_is_the_agent_built_again() {
+    fn a_fresh_copy_is_the_agent_as_built() {
         let base = sim::load_task("l-a1").unwrap();
         let demos = expert_demonstrations(&base, 2, 3).unwrap();
         let hgcil = small_hgcil();
         let dmp = DmpConfig::default();
-        let build = || AdmpAgent::new(&demos, Variant::Both, &dmp, &hgcil, 11).unwrap();
+        let mut trained = AdmpAgent::new(&demos, Variant::Both, &dmp, &hgcil, 11).unwrap();
         let goal = Pose::from_translation(0.0, 0.0, 0.0);
         let start = pose(-35.0, 25.0, 20.0);
         let held_back = [
             -1.0, 0.3, 0.0, 0.5, -0.5, 0.2, 0.8, -0.3, 0.1, -0.6, 0.4, 0.0,
         ];
 
-        let mut trained = build();
         let built = subgoals(&mut trained, &goal);
         trained.begin_episode(&start, &goal, &held_back).unwrap();
         let adapted = subgoals(&mut trained, &goal);
         assert_ne!(adapted, built, "the adaptation changes nothing to compare");
 
         let mut copy = trained.fresh_copy().unwrap().expect("ADMP agents copy");
-        let mut again = build();
         assert_eq!(
             subgoals(copy.as_mut(), &goal),
             built,
             "the copy kept an adaptation"
         );
-        assert_eq!(subgoals(&mut again, &goal), built);
+        assert_eq!(copy.name(), trained.name());
 
         let other = [0.5; DMP_PARAMS];
         copy.begin_episode(&start, &goal, &other).unwrap();
-        again.begin_episode(&start, &goal, &other).unwrap();
+        trained.begin_episode(&start, &goal, &other).unwrap();
         let copied = subgoals(copy.as_mut(), &goal);
-        assert_eq!(copied, subgoals(&mut again, &goal));
+        assert_eq!(copied, subgoals(&mut trained, &goal));
         assert_ne!(copied, built);
-        assert_eq!(copy.name(), again.name());
+        assert_ne!(copied, adapted);
     }
 }
