@@ -116,7 +116,7 @@ pub fn nominal_action(dim: usize, selection: &[f64; 6]) -> Vec<f64> {
 pub(crate) struct InsertionCore {
     pub(crate) task: TaskConfig,
     reward_cfg: RewardConfig,
-    pub(crate) subgoals: Box<dyn SubgoalPolicy + Send>,
+    subgoals: Box<dyn SubgoalPolicy + Send>,
     pub(crate) modular: ModularLearning,
     pub(crate) obs_spec: BoxSpec,
     pub(crate) act_spec: BoxSpec,
@@ -396,6 +396,11 @@ impl InsertionCore {
             })
     }
 
+    /// See [`SubgoalPolicy::fresh_copy`]: the IL agent as it was built.
+    pub(crate) fn fresh_subgoals(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
+        self.subgoals.fresh_copy()
+    }
+
     /// Algorithm 1's state and the episode counter, tagged `format`.
     pub(crate) fn snapshot(&self, format: &str) -> Option<serde_json::Value> {
         Some(serde_json::json!({
@@ -491,7 +496,7 @@ impl LocalInsertionEnv {
 
     /// See [`SubgoalPolicy::fresh_copy`]: this environment's IL agent as it was built.
     pub fn fresh_subgoals(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
-        self.core.subgoals.fresh_copy()
+        self.core.fresh_subgoals()
     }
 
     /// See [`ModularLearning::freeze`].

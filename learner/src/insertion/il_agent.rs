@@ -107,6 +107,19 @@ impl AdmpAgent {
                 last.inverse().compose(&first)
             })
             .collect();
+        Self::unadapted(admp, variant, relative_starts, base, hgcil.clone(), seed)
+    }
+
+    /// The agent with the base policy in force, adapted for nothing yet: as built, or as
+    /// [`SubgoalPolicy::fresh_copy`] copies it.
+    fn unadapted(
+        admp: Admp,
+        variant: Variant,
+        relative_starts: Vec<Pose>,
+        base: SkillEnsemble,
+        hgcil: HgcilConfig,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
         Ok(Self {
             admp,
             variant,
@@ -115,7 +128,7 @@ impl AdmpAgent {
             base,
             adapted_for: None,
             previous: None,
-            hgcil: hgcil.clone(),
+            hgcil,
             seed,
             label: format!("admp-{}", variant.label()),
         })
@@ -185,20 +198,15 @@ impl SubgoalPolicy for AdmpAgent {
     }
 
     fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
-        // The fine-tuned policies are left behind: a fresh agent holds the base policy in
-        // force and has adapted for nothing, and the first episode fine-tunes as it would.
-        Ok(Some(Box::new(Self {
-            admp: self.admp.clone(),
-            variant: self.variant,
-            relative_starts: self.relative_starts.clone(),
-            base: self.base.duplicate()?,
-            policy: self.base.duplicate()?,
-            adapted_for: None,
-            previous: None,
-            hgcil: self.hgcil.clone(),
-            seed: self.seed,
-            label: self.label.clone(),
-        })))
+        // The fine-tuned policies are left behind: the first episode fine-tunes as it would.
+        Ok(Some(Box::new(Self::unadapted(
+            self.admp.clone(),
+            self.variant,
+            self.relative_starts.clone(),
+            self.base.duplicate()?,
+            self.hgcil.clone(),
+            self.seed,
+        )?)))
     }
 }
 

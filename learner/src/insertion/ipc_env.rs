@@ -152,7 +152,7 @@ impl IpcInsertionEnv {
 
     /// See [`SubgoalPolicy::fresh_copy`]: this environment's IL agent as it was built.
     pub fn fresh_subgoals(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
-        self.core.subgoals.fresh_copy()
+        self.core.fresh_subgoals()
     }
 
     /// See [`ModularLearning::freeze`].
