@@ -11,7 +11,7 @@
 //! targets run away from the returns in one group only names where the bootstrapping loop is.
 
 use anyhow::Context;
-use learner::insertion::build::build_insertion_env;
+use learner::insertion::build::{build_insertion_env, skill_cache_dir};
 use learner::insertion::env::{DMP_GATE_INDEX, DMP_PARAMS_OBS, FROZEN_FLAG_INDEX, PROGRESS_INDEX};
 use learner::sac::{Trainer, TwinCritic};
 use shared::config::{ControllerConfig, LearnerConfig};
@@ -47,7 +47,7 @@ fn main() -> anyhow::Result<()> {
     );
     let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
     let controller: ControllerConfig = shared::config::load(run.join("controller.toml"))?;
-    let env = build_insertion_env(&cfg, &controller)?;
+    let env = build_insertion_env(&cfg, &controller, Some(&skill_cache_dir(&run)))?;
     let mut tr = Trainer::new(env, &cfg.sac, cfg.seed);
     let ckpt = match args.get(2) {
         Some(step) => run

@@ -644,3 +644,96 @@ fn a_given_dmp_vector_shapes_every_trial() {
         assert!(err.contains(says), "{bad}: {err}");
     }
 }
+
+/// `learner <args>`, which must succeed; its stderr.
+fn learner_stderr(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(args)
+        .output()
+        .expect("running the learner binary");
+    assert!(
+        out.status.success(),
+        "learner {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// An ADMP run keeps the skill policies it trained, with their inputs, under `skill/`;
+/// `learner eval` loads them instead of training its own, and trains again (replacing them)
+/// once the run's config asks for other ones.
+#[test]
+fn eval_loads_the_skill_policies_the_run_trained() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("admp.toml");
+    std::fs::write(&cfg, tiny_admp()).unwrap();
+    let run = dir.path().join("run");
+    train(&cfg, &run, &["--steps", "60"]);
+    let skill = run.join("skill");
+    for file in ["inputs.json", "member-0.json", "member-0.safetensors"] {
+        assert!(skill.join(file).is_file(), "{file} missing");
+    }
+    let run_s = run.to_str().unwrap();
+    let eval = |name: &str| {
+        let out = dir.path().join(name);
+        let stderr = learner_stderr(&[
+            "eval",
+            "--run",
+            run_s,
+            "--episodes-per-group",
+            "1",
+            "--threads",
+            "1",
+            "--nominal",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        (stderr, std::fs::read_to_string(out).unwrap())
+    };
+    let (stderr, loaded) = eval("loaded.md");
+    assert!(stderr.contains("skill policies loaded from"), "{stderr}");
+
+    // Another skill seed: eval trains the policies it asks for and keeps those instead.
+    let inputs = std::fs::read_to_string(skill.join("inputs.json")).unwrap();
+    let config = run.join("config.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, format!("skill_seed = 77\n{text}")).unwrap();
+    let (stderr, _) = eval("retrained.md");
+    assert!(!stderr.contains("skill policies loaded"), "{stderr}");
+    let replaced = std::fs::read_to_string(skill.join("inputs.json")).unwrap();
+    assert_ne!(replaced, inputs);
+    assert!(replaced.contains("\"seed\":77"), "{replaced}");
+    let (stderr, again) = eval("again.md");
+    assert!(stderr.contains("skill policies loaded from"), "{stderr}");
+    assert!(group_rows(&again).len() == 4 && group_rows(&loaded).len() == 4);
+}
+
+/// Without `--policy`, eval runs the policy the run's validation checks ran: the one that chose
+/// `best/`.
+#[test]
+fn eval_runs_the_validation_policy_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("stochastic.toml");
+    std::fs::write(
+        &cfg,
+        format!("{TINY}\n[validation]\npolicy = \"stochastic\"\n"),
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    train(&cfg, &run, &[]);
+    let md = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        eval_two_per_group(&run, &out, extra);
+        std::fs::read_to_string(out).unwrap()
+    };
+    let by_default = md("default.md", &[]);
+    assert!(
+        by_default.contains("; stochastic policy, 2 trials"),
+        "{by_default}"
+    );
+    let asked = md("deterministic.md", &["--policy", "deterministic"]);
+    assert!(
+        asked.contains("; deterministic policy, 2 trials"),
+        "{asked}"
+    );
+}

@@ -6,7 +6,7 @@ use crate::insertion::run::{write_atomic, write_csv};
 use crate::insertion::trace::TRACE_HEADER;
 use crate::sac::train::{default_threads, tune_allocator};
 use clap::Args;
-use shared::config::EvalPolicy;
+use shared::config::{EvalPolicy, LearnerConfig};
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -25,10 +25,11 @@ pub struct EvalArgs {
     /// has one, else the last.
     #[arg(long, value_name = "best|last|DIR")]
     pub checkpoint: Option<String>,
-    /// `deterministic` (tanh(mu), the default) or `stochastic` (actions drawn from the policy as
-    /// in training, the noise seeded by each trial's seed).
-    #[arg(long, default_value = "deterministic", value_parser = parse_policy)]
-    pub policy: EvalPolicy,
+    /// `deterministic` (tanh(mu)) or `stochastic` (actions drawn from the policy as in training,
+    /// the noise seeded by each trial's seed); default the policy the run's validation checks
+    /// ran (`[validation] policy`, which chose `best/`), deterministic if it ran none.
+    #[arg(long, value_parser = parse_policy)]
+    pub policy: Option<EvalPolicy>,
     /// Evaluate the nominal controller instead of the learned policy: no motion offset, the
     /// base gains and `exploration.nominal_selection`, the same at every step, on the DMP
     /// trajectory the checkpoint froze (or `--dmp`'s). It tells what SAC adds to the trajectory.
@@ -93,6 +94,16 @@ fn parse_policy(s: &str) -> Result<EvalPolicy, String> {
     }
 }
 
+/// The policy the validation checks of the run in `run` ran: the one its `best/` was chosen by.
+fn validation_policy(run: &std::path::Path) -> anyhow::Result<EvalPolicy> {
+    let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
+    Ok(if cfg.validation.episodes > 0 {
+        cfg.validation.policy
+    } else {
+        EvalPolicy::Deterministic
+    })
+}
+
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     tune_allocator();
     tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
@@ -107,6 +118,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             path.display()
         );
     }
+    let policy = match args.policy {
+        Some(p) => p,
+        None => validation_policy(&args.run)?,
+    };
     let mut trace = args.trace.as_ref().map(|_| Vec::new());
     let report = evaluate_run(
         &args.run,
@@ -114,7 +129,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         args.episodes_per_group,
         args.seed,
         &EvalActor {
-            policy: args.policy,
+            policy,
             nominal: args.nominal,
             dmp: args.dmp.map(|d| d.0),
         },

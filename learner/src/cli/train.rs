@@ -3,7 +3,7 @@
 //! running controller-rt daemon (`env = "ipc"`, lockstep or real time).
 
 use crate::insertion::build::{
-    build_insertion_env, method_name, resolve_sac_config, resume_latest,
+    build_insertion_env, method_name, resolve_sac_config, resume_latest, skill_cache_dir,
 };
 use crate::insertion::metrics;
 use crate::insertion::run::{BestCheckpoint, BestScore, RunDir, write_atomic};
@@ -109,19 +109,27 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     tune_allocator();
     tch::set_num_threads(args.threads.unwrap_or_else(default_threads).max(1));
 
-    let env = build_insertion_env(&cfg, &controller_cfg)?;
-    cfg.sac = resolve_sac_config(&cfg, &env)?;
-    let task = env.task().clone();
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!(
+    let out = match args.out.clone() {
+        Some(out) => out,
+        None => PathBuf::from(format!(
             "runs/{}-{}-s{}",
-            task.name,
+            sim::load_task(&cfg.task)?.name,
             method_name(cfg.method),
             cfg.seed
-        ))
-    });
-    let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
+        )),
+    };
     let ckpt_root = out.join("checkpoints");
+    // Before the IL agent is built (minutes on USB), not after.
+    if !args.resume && ckpt_root.exists() {
+        bail!(
+            "{} already holds a run; pass --resume to continue it or --out for a new directory",
+            out.display()
+        );
+    }
+    let env = build_insertion_env(&cfg, &controller_cfg, Some(&skill_cache_dir(&out)))?;
+    cfg.sac = resolve_sac_config(&cfg, &env)?;
+    let task = env.task().clone();
+    let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
     let mut resumed_from = None;
     if args.resume {
         resumed_from = resume_latest(&mut trainer, &ckpt_root)?;
@@ -131,11 +139,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 ckpt_root.display()
             );
         }
-    } else if ckpt_root.exists() {
-        bail!(
-            "{} already holds a run; pass --resume to continue it or --out for a new directory",
-            out.display()
-        );
     }
     let mut run = RunDir::open(&out, Some(trainer.counters.episodes))?;
     let mut validation = Validation::open(&cfg, &controller_cfg, &out, trainer.counters.steps)?;

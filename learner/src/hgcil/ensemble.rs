@@ -8,6 +8,7 @@ use super::features;
 use super::policy::{PolicyError, PolicyKind, SkillPolicy, TrainOptions};
 use shared::Pose;
 use shared::config::HgcilConfig;
+use std::path::{Path, PathBuf};
 
 /// Seed of member `i` of an ensemble seeded `seed`: member 0 keeps `seed`, so a one-member
 /// ensemble trains the same network as [`SkillPolicy::train`] with `seed`.
@@ -50,6 +51,29 @@ impl SkillEnsemble {
 
     pub fn members(&self) -> &[SkillPolicy] {
         &self.members
+    }
+
+    /// Member `i`'s metadata in a directory written by [`Self::save`] (its weights are next to
+    /// it, [`super::weights_path`]).
+    pub fn member_path(dir: &Path, i: usize) -> PathBuf {
+        dir.join(format!("member-{i}.json"))
+    }
+
+    /// Writes every member with [`SkillPolicy::save`] to [`Self::member_path`] in `dir`, which
+    /// must exist.
+    pub fn save(&self, dir: &Path) -> Result<(), PolicyError> {
+        self.members
+            .iter()
+            .enumerate()
+            .try_for_each(|(i, m)| m.save(&Self::member_path(dir, i)))
+    }
+
+    /// Loads the `size` members [`Self::save`] wrote to `dir`.
+    pub fn load(dir: &Path, size: usize) -> Result<Self, PolicyError> {
+        let members = (0..size.max(1))
+            .map(|i| SkillPolicy::load(&Self::member_path(dir, i)))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { members })
     }
 
     /// An independent copy of every member.

@@ -7,14 +7,18 @@
 //!   [`PolicyKind::BehaviourCloning`] is the `pi(a | s)` baseline on the same data;
 //! - [`SkillEnsemble`]: several such policies, their steps averaged into one subgoal
 //!   (`hgcil.ensemble`);
+//! - [`train_or_load`]: an ensemble kept in a run directory with the inputs it was trained from,
+//!   loaded by the run's later processes instead of trained again;
 //! - [`follow`]: the closed-loop point follower used to evaluate a policy.
 
+mod cache;
 mod ensemble;
 pub mod features;
 mod follow;
 mod policy;
 mod triplets;
 
+pub use cache::{SkillSource, train_or_load};
 pub use ensemble::{SkillEnsemble, member_seed};
 pub use follow::{FollowOptions, FollowResult, follow};
 pub use policy::{

@@ -31,11 +31,20 @@ pub fn skill_seed(cfg: &LearnerConfig) -> u64 {
     cfg.skill_seed.unwrap_or(cfg.seed)
 }
 
+/// The directory of a run that keeps its trained skill policies, which `learner eval` and a
+/// resumed `learner train` load instead of training them again.
+pub fn skill_cache_dir(run: &Path) -> PathBuf {
+    run.join("skill")
+}
+
 /// Builds the IL agent of `cfg.method` for `task`, from the base task's demonstrations (ADMP
-/// variants) or the task's own (DEMO), demonstrated by the simulator's scripted expert.
+/// variants) or the task's own (DEMO), demonstrated by the simulator's scripted expert. With
+/// `skill_cache` its skill policy is loaded from that directory if the run trained it there
+/// from the same inputs, else trained and kept there ([`crate::hgcil::train_or_load`]).
 pub fn subgoal_policy(
     cfg: &LearnerConfig,
     task: &TaskConfig,
+    skill_cache: Option<&Path>,
 ) -> anyhow::Result<Box<dyn SubgoalPolicy + Send>> {
     let k = cfg.demonstrations as usize;
     match cfg.method {
@@ -46,6 +55,7 @@ pub fn subgoal_policy(
                 &demos,
                 &cfg.hgcil,
                 skill_seed(cfg),
+                skill_cache,
             )?))
         }
         method => {
@@ -70,6 +80,7 @@ pub fn subgoal_policy(
                 &cfg.dmp,
                 &cfg.hgcil,
                 skill_seed(cfg),
+                skill_cache,
             )?))
         }
     }
@@ -82,8 +93,17 @@ pub fn build_env(
     cfg: &LearnerConfig,
     controller_cfg: &ControllerConfig,
 ) -> anyhow::Result<LocalInsertionEnv> {
+    build_env_caching_skills(cfg, controller_cfg, None)
+}
+
+/// [`build_env`] with the skill policies of `skill_cache` ([`subgoal_policy`]).
+fn build_env_caching_skills(
+    cfg: &LearnerConfig,
+    controller_cfg: &ControllerConfig,
+    skill_cache: Option<&Path>,
+) -> anyhow::Result<LocalInsertionEnv> {
     let task = sim::load_task(&cfg.task)?;
-    let subgoals = subgoal_policy(cfg, &task)?;
+    let subgoals = subgoal_policy(cfg, &task, skill_cache)?;
     build_env_with(cfg, controller_cfg, task, subgoals)
 }
 
@@ -117,15 +137,17 @@ fn build_env_with(
 /// The environment `cfg.env` names: [`build_env`]'s `local` one, or the `ipc` one connected to
 /// the controller-rt of `cfg.instance` (an error names the instance if none runs, or if it
 /// simulates another task or cannot run `cfg.ipc.mode`). `controller_cfg` is only used by
-/// `local`: over IPC the daemon applies its own.
+/// `local`: over IPC the daemon applies its own. `skill_cache` as in [`subgoal_policy`].
 pub fn build_insertion_env(
     cfg: &LearnerConfig,
     controller_cfg: &ControllerConfig,
+    skill_cache: Option<&Path>,
 ) -> anyhow::Result<InsertionEnv> {
     match cfg.env {
-        EnvKind::Local => Ok(InsertionEnv::Local(Box::new(build_env(
+        EnvKind::Local => Ok(InsertionEnv::Local(Box::new(build_env_caching_skills(
             cfg,
             controller_cfg,
+            skill_cache,
         )?))),
         EnvKind::Ipc => {
             let task = sim::load_task(&cfg.task)?;
@@ -136,7 +158,7 @@ pub fn build_insertion_env(
                 &cfg.ipc,
                 cfg.reward.clone(),
                 ModularLearning::new(&cfg.modular),
-                || subgoal_policy(cfg, &task),
+                || subgoal_policy(cfg, &task, skill_cache),
                 cfg.seed,
             )?;
             Ok(InsertionEnv::Ipc(Box::new(env)))

@@ -20,7 +20,7 @@
 //! and freeze a given DMP vector (`--dmp`): the same trials, so a learned controller and the
 //! trajectory it was learned on can be told apart.
 
-use super::build::{build_insertion_env, method_name};
+use super::build::{build_insertion_env, method_name, skill_cache_dir};
 use super::env::{EpisodeEnd, InsertionEnv};
 use super::modular::DMP_PARAMS;
 use super::run::BestCheckpoint;
@@ -443,7 +443,7 @@ pub fn evaluate_run(
     let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
     let controller_cfg: ControllerConfig = shared::config::load(run.join("controller.toml"))?;
     let (dir, is_best) = choose_checkpoint(run, choice)?;
-    let env = build_insertion_env(&cfg, &controller_cfg)?;
+    let env = build_insertion_env(&cfg, &controller_cfg, Some(&skill_cache_dir(run)))?;
     let uses_dmp = env.action_spec().dim() > shared::messages::CONTROLLER_ACTION_DIM;
     let sac = super::build::resolve_sac_config(&cfg, &env)?;
     let mut trainer = Trainer::new(env, &sac, cfg.seed);

@@ -23,10 +23,11 @@ use super::modular::DMP_PARAMS;
 use super::subgoal::SubgoalPolicy;
 use crate::demos::Demonstration;
 use crate::dmp::{Admp, AdmpParams, Variant};
-use crate::hgcil::{PolicyKind, SkillEnsemble, TrainOptions};
+use crate::hgcil::{PolicyKind, SkillEnsemble, SkillSource, TrainOptions};
 use anyhow::Context;
 use shared::Pose;
 use shared::config::{DmpConfig, HgcilConfig, TaskConfig};
+use std::path::Path;
 
 /// `k` demonstrations of `task` by the simulator's scripted expert, seeded, as the learner's
 /// demonstration type (500 Hz samples of the executed TCP pose).
@@ -51,18 +52,37 @@ pub fn expert_demonstrations(
         .collect()
 }
 
-/// The skill policy of `hgcil` (an ensemble of `hgcil.ensemble` members) trained on `profile`.
+/// The skill policy of `hgcil` (an ensemble of `hgcil.ensemble` members) trained on `profile`;
+/// with `cache`, loaded from that directory if an earlier process of the run trained it there
+/// from the same inputs, else trained and written there ([`crate::hgcil::train_or_load`]).
 fn train_skill(
     profile: &[Vec<Pose>],
     hgcil: &HgcilConfig,
     seed: u64,
+    cache: Option<&Path>,
 ) -> Result<SkillEnsemble, crate::hgcil::PolicyError> {
     let opts = TrainOptions {
         config: hgcil.clone(),
         seed,
         augment: true,
     };
-    SkillEnsemble::train(PolicyKind::Hgcil, profile, &opts, hgcil.ensemble as usize)
+    let members = hgcil.ensemble as usize;
+    let Some(dir) = cache else {
+        return SkillEnsemble::train(PolicyKind::Hgcil, profile, &opts, members);
+    };
+    let (ensemble, source) =
+        crate::hgcil::train_or_load(PolicyKind::Hgcil, profile, &opts, members, dir)?;
+    match source {
+        SkillSource::Loaded => eprintln!(
+            "IL agent: skill policies loaded from {} (trained by this run)",
+            dir.display()
+        ),
+        SkillSource::Trained { saved: Ok(()), .. } => {}
+        SkillSource::Trained { saved: Err(e), .. } => {
+            eprintln!("warning: the skill policies were not kept for later processes: {e}")
+        }
+    }
+    Ok(ensemble)
 }
 
 /// ADMP + HGCIL (`admp`, `coupling-only`, `omega-only`, `vanilla`).
@@ -86,19 +106,22 @@ pub struct AdmpAgent {
 }
 
 impl AdmpAgent {
+    /// With `skill_cache`, the base skill policy is loaded from (or kept in) that directory
+    /// (see [`train_skill`]).
     pub fn new(
         base_demos: &[Demonstration],
         variant: Variant,
         dmp: &DmpConfig,
         hgcil: &HgcilConfig,
         seed: u64,
+        skill_cache: Option<&Path>,
     ) -> anyhow::Result<Self> {
         let admp = Admp::fit(base_demos, dmp).context("fitting the base demonstrations' DMPs")?;
         let profile: Vec<Vec<Pose>> = base_demos
             .iter()
             .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
-        let base = train_skill(&profile, hgcil, seed)
+        let base = train_skill(&profile, hgcil, seed, skill_cache)
             .context("training the skill policy on the base profile")?;
         let relative_starts = base_demos
             .iter()
@@ -216,12 +239,18 @@ pub struct DemoAgent {
 }
 
 impl DemoAgent {
-    pub fn new(demos: &[Demonstration], hgcil: &HgcilConfig, seed: u64) -> anyhow::Result<Self> {
+    /// `skill_cache` as in [`AdmpAgent::new`].
+    pub fn new(
+        demos: &[Demonstration],
+        hgcil: &HgcilConfig,
+        seed: u64,
+        skill_cache: Option<&Path>,
+    ) -> anyhow::Result<Self> {
         let profile: Vec<Vec<Pose>> = demos
             .iter()
             .map(|d| d.resampled(hgcil.profile_len as usize))
             .collect();
-        let policy = train_skill(&profile, hgcil, seed)
+        let policy = train_skill(&profile, hgcil, seed, skill_cache)
             .context("training the skill policy on the task's demonstrations")?;
         Ok(Self { policy })
     }
@@ -297,7 +326,7 @@ mod tests {
         let demos = expert_demonstrations(&base, 2, 3).unwrap();
         let hgcil = small_hgcil();
         let dmp = DmpConfig::default();
-        let mut trained = AdmpAgent::new(&demos, Variant::Both, &dmp, &hgcil, 11).unwrap();
+        let mut trained = AdmpAgent::new(&demos, Variant::Both, &dmp, &hgcil, 11, None).unwrap();
         let goal = Pose::from_translation(0.0, 0.0, 0.0);
         let start = pose(-35.0, 25.0, 20.0);
         let held_back = [

@@ -202,7 +202,7 @@ impl Validation {
                         build_env_with_subgoals(&self.run_cfg, &self.controller_cfg, subgoals)
                             .map(|env| InsertionEnv::Local(Box::new(env)))
                     }
-                    None => build_insertion_env(&self.run_cfg, &self.controller_cfg),
+                    None => build_insertion_env(&self.run_cfg, &self.controller_cfg, None),
                 };
                 self.env
                     .insert(built.context("building the validation environment")?)
