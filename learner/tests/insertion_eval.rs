@@ -19,7 +19,8 @@ buffer_capacity = 1000
 cuda = false
 "#;
 
-fn learner(args: &[&str]) -> String {
+/// `learner <args>`, which must succeed.
+fn learner_ok(args: &[&str]) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_learner"))
         .args(args)
         .output()
@@ -30,7 +31,17 @@ fn learner(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    out
+}
+
+/// `learner <args>`, which must succeed; its stdout.
+fn learner(args: &[&str]) -> String {
+    String::from_utf8_lossy(&learner_ok(args).stdout).into_owned()
+}
+
+/// `learner <args>`, which must succeed; its stderr.
+fn learner_stderr(args: &[&str]) -> String {
+    String::from_utf8_lossy(&learner_ok(args).stderr).into_owned()
 }
 
 /// `learner <args>`, which must fail; its stderr.
@@ -643,20 +654,6 @@ fn a_given_dmp_vector_shapes_every_trial() {
         let err = learner_fails(&["eval", "--run", run.to_str().unwrap(), "--dmp", bad]);
         assert!(err.contains(says), "{bad}: {err}");
     }
-}
-
-/// `learner <args>`, which must succeed; its stderr.
-fn learner_stderr(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(args)
-        .output()
-        .expect("running the learner binary");
-    assert!(
-        out.status.success(),
-        "learner {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 /// An ADMP run keeps the skill policies it trained, with their inputs, under `skill/`;
