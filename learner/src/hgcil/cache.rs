@@ -31,7 +31,7 @@ struct Inputs {
     augment: bool,
     members: usize,
     config: HgcilConfig,
-    /// Every trajectory's poses as `[x, y, z, qx, qy, qz, qw]` (m).
+    /// Every trajectory's poses as [`Pose::to_array`] gives them.
     profile: Vec<Vec<[f64; 7]>>,
 }
 
@@ -42,10 +42,6 @@ impl Inputs {
         opts: &TrainOptions,
         members: usize,
     ) -> Self {
-        let pose = |p: &Pose| {
-            let (t, q) = (p.position, p.orientation.coords);
-            [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
-        };
         Self {
             format: FORMAT.into(),
             version: VERSION,
@@ -56,7 +52,7 @@ impl Inputs {
             config: opts.config.clone(),
             profile: trajectories
                 .iter()
-                .map(|t| t.iter().map(pose).collect())
+                .map(|t| t.iter().map(Pose::to_array).collect())
                 .collect(),
         }
     }

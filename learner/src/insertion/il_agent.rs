@@ -77,9 +77,11 @@ fn train_skill(
             "IL agent: skill policies loaded from {} (trained by this run)",
             dir.display()
         ),
-        SkillSource::Trained { saved: Ok(()), .. } => {}
-        SkillSource::Trained { saved: Err(e), .. } => {
-            eprintln!("warning: the skill policies were not kept for later processes: {e}")
+        SkillSource::Trained { why, saved } => {
+            eprintln!("IL agent: training the skill policies ({why})");
+            if let Err(e) = saved {
+                eprintln!("warning: the skill policies were not kept for later processes: {e}");
+            }
         }
     }
     Ok(ensemble)
