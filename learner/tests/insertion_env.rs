@@ -438,3 +438,80 @@ fn the_environment_asks_for_mean_proposals_only_at_a_released_first_step() {
     env.step(&action, &mut obs).unwrap();
     assert_eq!(env.gated_mean_chance(), 0.0, "later steps read no proposal");
 }
+
+/// `[starts] focus` through the real environment: with the steep groups' recent training
+/// episodes all failed and the others all inserted, training resets draw nearly every start from
+/// the steep groups (their poses are steep), an evaluation episode neither uses the weights nor
+/// updates them, and a training episode updates its group's outcomes.
+#[test]
+fn start_focus_sends_training_starts_to_the_failing_group() {
+    let mut env = env_with("l-a2", Box::new(GoalAsSubgoal), 5);
+    env.set_start_focus(
+        &shared::config::StartsConfig {
+            focus: 1.0,
+            window: 20,
+        },
+        5,
+    );
+    let steep = |g: usize| g == 1 || g == 3;
+    // 19 of a window of 20, so that one more episode changes the weights.
+    let outcomes: Vec<Vec<bool>> = (0..4).map(|g| vec![!steep(g); 19]).collect();
+    let mut state = env.snapshot().unwrap();
+    state["start_focus"] = serde_json::json!({ "outcomes": outcomes });
+    env.restore(&state).unwrap();
+    let weights = env.start_weights().unwrap();
+    assert!(weights[1] > 0.45 && weights[3] > 0.45, "{weights:?}");
+
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    let goal = env.sim().target_pose();
+    let pitch_of_start =
+        |env: &LocalInsertionEnv| env.sim().sensors().pose.angle_to(&goal).to_degrees();
+    let mut steep_starts = 0;
+    for i in 0..40 {
+        env.reset(if i == 0 { Some(5) } else { None }, &mut obs)
+            .unwrap();
+        let g = env.start_group();
+        if g == 2 || g == 4 {
+            steep_starts += 1;
+            assert!(pitch_of_start(&env) > 19.5, "group {g} start is steep");
+        } else {
+            assert!(pitch_of_start(&env) < 20.5, "group {g} start is not steep");
+        }
+    }
+    assert!(steep_starts >= 34, "{steep_starts} of 40 starts steep");
+
+    // Evaluation: the starts come from the whole distribution, and an episode leaves the
+    // outcomes as they were.
+    env.set_evaluation(true);
+    let mut eval_steep = 0;
+    for _ in 0..40 {
+        env.reset(None, &mut obs).unwrap();
+        eval_steep += u32::from(env.start_group().is_multiple_of(2));
+    }
+    assert!(
+        eval_steep < 30,
+        "{eval_steep} of 40 evaluation starts steep"
+    );
+    let action = stiff_position_action(14);
+    let run_episode = |env: &mut LocalInsertionEnv, obs: &mut Vec<f32>| loop {
+        let t = env.step(&action, obs).unwrap();
+        if t.terminated || t.truncated {
+            break;
+        }
+    };
+    run_episode(&mut env, &mut obs);
+    assert_eq!(env.start_weights().unwrap(), weights);
+    env.set_evaluation(false);
+    env.reset(None, &mut obs).unwrap();
+    run_episode(&mut env, &mut obs);
+    assert_eq!(
+        env.last_episode().unwrap().start_group,
+        env.start_group(),
+        "the summary names the episode's group"
+    );
+    assert_ne!(
+        env.start_weights().unwrap(),
+        weights,
+        "a training episode counts"
+    );
+}

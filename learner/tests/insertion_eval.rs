@@ -160,6 +160,26 @@ fn tiny_run_trains_resumes_and_evaluates_four_groups() {
     assert!(md.contains("| 1 | 25-30 | 10-20 |"), "{md}");
     assert!(md.contains("| 4 | 30-45 | 20-30 |"), "{md}");
 
+    // Every episode names the start-pose group it started in, and the summary counts them.
+    let csv = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let column = header.iter().position(|c| *c == "start_group").unwrap();
+    let groups: Vec<u32> = lines
+        .map(|l| l.split(',').nth(column).unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        !groups.is_empty() && groups.iter().all(|g| (1..=4).contains(g)),
+        "{groups:?}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let by_group = summary["training_by_start_group"].as_array().unwrap();
+    for (g, entry) in by_group.iter().enumerate() {
+        let logged = groups.iter().filter(|&&x| x == g as u32 + 1).count() as u64;
+        assert_eq!(entry["episodes"].as_u64(), Some(logged), "{entry}");
+    }
+
     // Custom output path, written atomically (no temp file left behind).
     let other = dir.path().join("table.md");
     learner(&[

@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
-use shared::config::TaskConfig;
+use shared::config::{StartDistribution, TaskConfig};
 use shared::{CONTROL_PERIOD_S, Pose};
 
 const GRAVITY: f64 = 9.81;
@@ -367,8 +367,14 @@ impl Sim {
     /// needs). Draws that would put the part in the fixture are redrawn; after 200 draws the last
     /// one is raised until it is clear by 2 mm.
     pub fn sample_start_pose(&mut self) -> Pose {
-        use rand::Rng;
         let st = self.task.start.clone();
+        self.sample_start_pose_from(&st)
+    }
+
+    /// [`Sim::sample_start_pose`] from `st` instead of the task's distribution (a narrower
+    /// one, e.g. one start-pose group), with the same random stream.
+    pub fn sample_start_pose_from(&mut self, st: &StartDistribution) -> Pose {
+        use rand::Rng;
         let target = self.geometry.seated;
         let axis = Vector3::from(st.approach_direction).normalize();
         // Two vectors orthogonal to the approach axis.

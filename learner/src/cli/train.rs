@@ -6,7 +6,7 @@ use crate::insertion::build::{
     build_insertion_env, method_name, resolve_sac_config, resume_latest, skill_cache_dir,
 };
 use crate::insertion::metrics;
-use crate::insertion::run::{BestCheckpoint, BestScore, RunDir, write_atomic};
+use crate::insertion::run::{BestCheckpoint, BestScore, EpisodeRow, RunDir, write_atomic};
 use crate::insertion::validation::Validation;
 use crate::sac::Trainer;
 use crate::sac::train::{default_threads, install_signal_handlers, stop_requested, tune_allocator};
@@ -216,7 +216,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 started.elapsed().as_secs_f64(),
                 trainer.last_episode_updates().as_ref(),
             )?;
-            let msg = format!(
+            let mut msg = format!(
                 "ep {} success {:.0}% collisions {:.0}% last {} {:.1}",
                 row.episode,
                 100.0 * row.success_rate_20,
@@ -224,6 +224,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 row.outcome,
                 row.episode_return
             );
+            if let Some(weights) = trainer.env.start_weights() {
+                let percent: Vec<String> = weights
+                    .iter()
+                    .map(|w| format!("{:.0}", 100.0 * w))
+                    .collect();
+                msg.push_str(&format!(" starts [{}]%", percent.join(" ")));
+            }
             if args.quiet && row.episode.is_multiple_of(20) {
                 eprintln!("step {} {msg}", trainer.counters.steps);
             }
@@ -314,6 +321,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }),
         "best_validation_success_rate": best.best().filter(|_| validated).map(|(_, rate)| rate),
         "validation_checks": validation.as_ref().map(|v| v.rows().len()),
+        "training_by_start_group": by_start_group(&run.rows, 100),
     });
     write_atomic(
         &out.join("summary.json"),
@@ -354,4 +362,25 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Per `learner eval` start-pose group, the training episodes that started in it and the success
+/// rate of its newest `newest` ones: where in the start distribution the policy still fails.
+fn by_start_group(rows: &[EpisodeRow], newest: usize) -> serde_json::Value {
+    let groups: Vec<serde_json::Value> = (1..=4u32)
+        .map(|g| {
+            let of_group: Vec<&EpisodeRow> =
+                rows.iter().filter(|r| r.start_group == Some(g)).collect();
+            let recent = &of_group[of_group.len().saturating_sub(newest)..];
+            let successes = recent.iter().filter(|r| r.outcome == "success").count();
+            serde_json::json!({
+                "group": g,
+                "episodes": of_group.len(),
+                "recent_episodes": recent.len(),
+                "recent_success_rate": (!recent.is_empty())
+                    .then(|| successes as f64 / recent.len() as f64),
+            })
+        })
+        .collect();
+    serde_json::Value::Array(groups)
 }

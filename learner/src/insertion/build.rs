@@ -124,14 +124,16 @@ fn build_env_with(
     task: TaskConfig,
     subgoals: Box<dyn SubgoalPolicy + Send>,
 ) -> anyhow::Result<LocalInsertionEnv> {
-    LocalInsertionEnv::new(
+    let mut env = LocalInsertionEnv::new(
         task,
         controller_cfg,
         cfg.reward.clone(),
         ModularLearning::new(&cfg.modular),
         subgoals,
         cfg.seed,
-    )
+    )?;
+    env.set_start_focus(&cfg.starts, cfg.seed);
+    Ok(env)
 }
 
 /// The environment `cfg.env` names: [`build_env`]'s `local` one, or the `ipc` one connected to
@@ -152,7 +154,7 @@ pub fn build_insertion_env(
         EnvKind::Ipc => {
             let task = sim::load_task(&cfg.task)?;
             // The IL agent is set up (seconds) only once the daemon passed its checks.
-            let env = IpcInsertionEnv::connect(
+            let mut env = IpcInsertionEnv::connect(
                 task.clone(),
                 &cfg.instance,
                 &cfg.ipc,
@@ -161,6 +163,7 @@ pub fn build_insertion_env(
                 || subgoal_policy(cfg, &task, skill_cache),
                 cfg.seed,
             )?;
+            env.set_start_focus(&cfg.starts, cfg.seed);
             Ok(InsertionEnv::Ipc(Box::new(env)))
         }
     }

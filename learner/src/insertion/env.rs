@@ -36,12 +36,13 @@
 use super::ipc_env::IpcInsertionEnv;
 use super::modular::{DMP_PARAMS, ModularLearning, pitch_bin};
 use super::reward::{Outcome, RewardTerms, reward};
+use super::starts::{GroupClassifier, StartFocus, StartFocusState};
 use super::subgoal::SubgoalPolicy;
 use crate::env::{BoxSpec, EnvError, Environment, Transition, check_shapes};
 use controller_rt::Controller;
 use controller_rt::sim_backend::SimRobot;
 use shared::Pose;
-use shared::config::{ControllerConfig, RewardConfig, StartDistribution, TaskConfig};
+use shared::config::{ControllerConfig, RewardConfig, StartDistribution, StartsConfig, TaskConfig};
 use shared::messages::{
     Action, CONTROLLER_ACTION_DIM, FaultCode, Observation, ReplyCode, WRENCH_HISTORY_LEN,
 };
@@ -82,6 +83,9 @@ pub struct EpisodeSummary {
     pub peak_force: f64,
     /// Final distance to the target, m.
     pub final_distance: f64,
+    /// The `learner eval` start-pose group (1-4) of the episode's start, among the groups of the
+    /// task's start distribution as the environment was built.
+    pub start_group: u32,
 }
 
 /// The state after the last step in physical units (base frame), for evaluation traces.
@@ -137,6 +141,13 @@ pub(crate) struct InsertionCore {
     /// pitch_bins` splits it. Kept apart from `task.start`, which evaluation narrows to one
     /// start group at a time.
     bin_pitch_range_deg: [f64; 2],
+    /// The start-pose groups of the task's start distribution as built (kept apart from
+    /// `task.start` for the same reason).
+    start_groups: GroupClassifier,
+    /// `[starts] focus`: the failure-weighted choice of a training episode's start group.
+    start_focus: Option<StartFocus>,
+    /// The group (from 0) of the current episode's start.
+    episode_group: usize,
 }
 
 /// Snapshot formats the environments write; either restores into either (the state is the
@@ -159,6 +170,9 @@ impl InsertionCore {
             };
         Self {
             bin_pitch_range_deg: [task.start.pitch_min_deg, task.start.pitch_max_deg],
+            start_groups: GroupClassifier::new(&task.start),
+            start_focus: None,
+            episode_group: 0,
             obs_spec: BoxSpec::new(vec![-10.0; OBSERVATION_DIM], vec![10.0; OBSERVATION_DIM]),
             act_spec: BoxSpec::new(vec![-1.0; act_dim], vec![1.0; act_dim]),
             task,
@@ -199,6 +213,27 @@ impl InsertionCore {
         }
     }
 
+    /// The narrower start distribution the next episode draws its pose from, if `[starts]
+    /// focus` chooses one (training episodes only: evaluation and validation draw from the
+    /// distribution they set).
+    pub(crate) fn focused_start(&mut self) -> Option<StartDistribution> {
+        let focus = self.start_focus.as_ref().filter(|f| f.is_on())?;
+        if self.evaluation {
+            return None;
+        }
+        let g = focus.choose(self.episode + 1);
+        Some(focus.distribution(g))
+    }
+
+    pub(crate) fn start_weights(&self) -> Option<Vec<f64>> {
+        self.start_focus.as_ref().map(StartFocus::weights)
+    }
+
+    /// See [`LocalInsertionEnv::set_start_focus`].
+    pub(crate) fn set_start_focus(&mut self, cfg: &StartsConfig, seed: u64) {
+        self.start_focus = (cfg.focus > 0.0).then(|| StartFocus::new(cfg, &self.task.start, seed));
+    }
+
     /// Counts a new episode and returns its id (the controller's episode id).
     pub(crate) fn next_episode(&mut self) -> u64 {
         self.episode += 1;
@@ -220,6 +255,7 @@ impl InsertionCore {
         self.last_summary = None;
         let [lo, hi] = self.bin_pitch_range_deg;
         let pitch_deg = start.angle_to(&self.goal).to_degrees();
+        self.episode_group = self.start_groups.group_of(start, &self.goal);
         self.modular
             .select_bin(pitch_bin(pitch_deg, lo, hi, self.modular.pitch_bins()));
         self.dmp_params = self.modular.episode_params(&[0.0; DMP_PARAMS]);
@@ -315,6 +351,10 @@ impl InsertionCore {
             if !self.evaluation {
                 self.modular
                     .end_episode(end == EpisodeEnd::Success, &self.dmp_params);
+                if let Some(focus) = &mut self.start_focus {
+                    // Every training episode counts, whichever way its group was chosen.
+                    focus.record(self.episode_group, end == EpisodeEnd::Success);
+                }
             }
             self.last_summary = Some(EpisodeSummary {
                 end,
@@ -322,6 +362,7 @@ impl InsertionCore {
                 total_reward: self.total_reward,
                 peak_force: self.peak_force,
                 final_distance: pose.distance(&self.goal),
+                start_group: self.episode_group as u32 + 1,
             });
         } else {
             self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
@@ -403,11 +444,15 @@ impl InsertionCore {
 
     /// Algorithm 1's state and the episode counter, tagged `format`.
     pub(crate) fn snapshot(&self, format: &str) -> Option<serde_json::Value> {
-        Some(serde_json::json!({
+        let mut state = serde_json::json!({
             "format": format,
             "episode": self.episode,
             "modular": serde_json::to_value(&self.modular).ok()?,
-        }))
+        });
+        if let Some(focus) = &self.start_focus {
+            state["start_focus"] = serde_json::to_value(focus.state()).ok()?;
+        }
+        Some(state)
     }
 
     /// Restores [`InsertionCore::snapshot`]'s state (of either environment). Algorithm 1's
@@ -445,6 +490,15 @@ impl InsertionCore {
         }
         let modular: ModularLearning =
             serde_json::from_value(modular).map_err(|e| bad(format!("`modular`: {e}")))?;
+        // A snapshot without a focus state (a run without `[starts] focus`, or one written before
+        // it existed) leaves the focus to start afresh.
+        if let (Some(focus), Some(saved)) = (&mut self.start_focus, state.get("start_focus")) {
+            let saved: StartFocusState = serde_json::from_value(saved.clone())
+                .map_err(|e| bad(format!("`start_focus`: {e}")))?;
+            focus
+                .restore(&saved)
+                .map_err(|e| bad(format!("`start_focus`: {e}")))?;
+        }
         self.modular = modular;
         self.episode = episode;
         self.running = false;
@@ -537,6 +591,24 @@ impl LocalInsertionEnv {
         self.core.task.start = start;
     }
 
+    /// Weights the start-pose groups of training episodes by their recent failures (`[starts]`;
+    /// `focus = 0` turns it off), over the groups of the task's start distribution as it is
+    /// now; the group of an episode is drawn from `seed` and the episode number.
+    pub fn set_start_focus(&mut self, cfg: &StartsConfig, seed: u64) {
+        self.core.set_start_focus(cfg, seed);
+    }
+
+    /// The probability of each start-pose group for the next training episode, if `[starts]
+    /// focus` is on.
+    pub fn start_weights(&self) -> Option<Vec<f64>> {
+        self.core.start_weights()
+    }
+
+    /// The start-pose group (1-4) of the current (or last) episode's start.
+    pub fn start_group(&self) -> u32 {
+        self.core.episode_group as u32 + 1
+    }
+
     /// The action (in [-1, 1]) of the nominal controller: zero motion offset, the base gains,
     /// selection matrix `selection` (1 = position control), DMP parameters 0.
     pub fn nominal_action(&self, selection: &[f64; 6]) -> Vec<f64> {
@@ -582,7 +654,10 @@ impl Environment for LocalInsertionEnv {
                 .map_err(|e| EnvError::Backend(e.to_string()))?;
             self.robot = SimRobot::from_sim(sim);
         }
-        let start = self.robot.sim_mut().sample_start_pose();
+        let start = match self.core.focused_start() {
+            Some(group) => self.robot.sim_mut().sample_start_pose_from(&group),
+            None => self.robot.sim_mut().sample_start_pose(),
+        };
         let backend = |e: controller_rt::RobotError| EnvError::Backend(e.to_string());
         match self
             .controller
@@ -692,6 +767,14 @@ impl InsertionEnv {
     /// See [`LocalInsertionEnv::set_start_distribution`].
     pub fn set_start_distribution(&mut self, start: StartDistribution) {
         both!(self, e => e.set_start_distribution(start))
+    }
+    /// See [`LocalInsertionEnv::set_start_focus`].
+    pub fn set_start_focus(&mut self, cfg: &StartsConfig, seed: u64) {
+        both!(self, e => e.set_start_focus(cfg, seed))
+    }
+    /// See [`LocalInsertionEnv::start_weights`].
+    pub fn start_weights(&self) -> Option<Vec<f64>> {
+        both!(self, e => e.start_weights())
     }
     /// See [`nominal_action`].
     pub fn nominal_action(&self, selection: &[f64; 6]) -> Vec<f64> {

@@ -41,7 +41,9 @@ use crate::env::{BoxSpec, EnvError, Environment, Transition, check_shapes};
 use anyhow::{Context, bail};
 use controller_rt::ipc::{Client, DaemonInfo, IpcError, WaitMode};
 use shared::Pose;
-use shared::config::{IpcConfig, IpcMode, RewardConfig, StartDistribution, TaskConfig};
+use shared::config::{
+    IpcConfig, IpcMode, RewardConfig, StartDistribution, StartsConfig, TaskConfig,
+};
 use shared::messages::{
     CommandKind, CommandRequest, CommandResponse, EpisodeEnd as ControllerEpisodeEnd, FaultCode,
     Observation, ReplyCode, SupervisorState,
@@ -188,6 +190,16 @@ impl IpcInsertionEnv {
     /// rebuilds the sampler from the task (as `local` rebuilds its simulator).
     pub fn set_start_distribution(&mut self, start: StartDistribution) {
         self.core.task.start = start;
+    }
+
+    /// See [`super::env::LocalInsertionEnv::set_start_focus`].
+    pub fn set_start_focus(&mut self, cfg: &StartsConfig, seed: u64) {
+        self.core.set_start_focus(cfg, seed);
+    }
+
+    /// See [`super::env::LocalInsertionEnv::start_weights`].
+    pub fn start_weights(&self) -> Option<Vec<f64>> {
+        self.core.start_weights()
     }
 
     /// See [`nominal_action`].
@@ -442,7 +454,10 @@ impl Environment for IpcInsertionEnv {
             self.core.running = false;
             self.stop()?;
         }
-        let start = self.sampler.sample_start_pose();
+        let start = match self.core.focused_start() {
+            Some(group) => self.sampler.sample_start_pose_from(&group),
+            None => self.sampler.sample_start_pose(),
+        };
         self.move_to_start(&start)?;
         let episode = self.core.next_episode();
         let first = self.start(episode)?;

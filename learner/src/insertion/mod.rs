@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod modular;
 pub mod reward;
 pub mod run;
+pub mod starts;
 pub mod subgoal;
 pub mod trace;
 pub mod validation;

@@ -75,6 +75,10 @@ pub struct EpisodeRow {
     pub q_value: Option<f64>,
     #[serde(default)]
     pub prior_deviation: Option<f64>,
+    /// The `learner eval` start-pose group (1-4) the episode started in (empty in logs written
+    /// before the column existed).
+    #[serde(default)]
+    pub start_group: Option<u32>,
 }
 
 impl EpisodeRow {
@@ -291,6 +295,7 @@ impl RunDir {
                 "critic_loss",
                 "q_value",
                 "prior_deviation",
+                "start_group",
             ],
             &self.rows,
         )
@@ -333,6 +338,7 @@ impl RunDir {
             critic_loss: updates.map(|u| u.critic_loss),
             q_value: updates.map(|u| u.q_pi),
             prior_deviation: updates.map(|u| u.prior_deviation),
+            start_group: Some(summary.start_group),
         };
         let path = self.root.join("episodes.csv");
         let mut file = std::fs::OpenOptions::new()

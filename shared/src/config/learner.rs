@@ -101,6 +101,41 @@ pub struct LearnerConfig {
     /// directory's `config.toml` says validation although its run had none: its `validation.csv`
     /// (absent) is what says how its best checkpoint was chosen.
     pub validation: ValidationConfig,
+    /// Where training episodes start: the task's start distribution as the paper samples it
+    /// (uniform), or weighted toward the start-pose groups the policy fails (`focus`).
+    pub starts: StartsConfig,
+}
+
+/// How training episodes draw their start poses. The paper draws them uniformly from the task's
+/// start distribution (`focus = 0`, the default). With `focus > 0` an episode first picks one of
+/// `learner eval`'s four start-pose groups, with probability `(1 - focus) / 4 + focus * w_g /
+/// sum(w)`, where `w_g = (failures + 1) / (episodes + 2)` over the group's last `window` training
+/// episodes, then draws its pose uniformly in that group: the starts the policy fails get more
+/// of the episodes, and every group keeps at least `(1 - focus) / 4` of them. Evaluation and
+/// validation are not affected (they draw from every group alike).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StartsConfig {
+    /// Share of the choice given to the failure weights, in [0, 1] (0: uniform starts).
+    pub focus: f64,
+    /// Training episodes per group that its failure weight counts (the newest ones).
+    pub window: u32,
+}
+
+impl Default for StartsConfig {
+    fn default() -> Self {
+        Self {
+            focus: 0.0,
+            window: 20,
+        }
+    }
+}
+
+impl Validate for StartsConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.range("focus", self.focus, 0.0, 1.0);
+        v.int_range("window", self.window.into(), 1, 100_000);
+    }
 }
 
 /// Which actions an evaluation of the policy takes.
@@ -564,6 +599,7 @@ impl Default for LearnerConfig {
             exploration: ExplorationConfig::default(),
             ipc: IpcConfig::default(),
             validation: ValidationConfig::default(),
+            starts: StartsConfig::default(),
         }
     }
 }
@@ -692,6 +728,7 @@ impl Validate for LearnerConfig {
         v.nested("exploration", &self.exploration);
         v.nested("ipc", &self.ipc);
         v.nested("validation", &self.validation);
+        v.nested("starts", &self.starts);
     }
 }
 
