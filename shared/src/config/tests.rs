@@ -95,22 +95,29 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
     assert_eq!(scale, expected);
-    // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20
-    // and five skill policies.
+    // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
+    // five skill policies and 80 validation episodes; usb-val80.toml, with which the 80 ran, is
+    // the same.
     let usb = load::<LearnerConfig>(root.join("learner-usb.toml")).unwrap();
     expected.dmp.coupling_scale[0] = 10.0;
     expected.modular.kappa = 20;
     expected.hgcil.ensemble = 5;
+    expected.validation.episodes = 80;
     assert_eq!(usb, expected);
-    // learner-plug.toml keeps USB's reach on x but one skill policy, kappa 10, two pitch bins
-    // and mean proposals after a release; plug-mean.toml, with which its results ran, is the same.
+    let results = root.join("../docs/results/usb-plug");
+    let usb_val80 = load::<LearnerConfig>(results.join("usb-val80.toml")).unwrap();
+    assert_eq!(usb_val80, expected);
+    // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
+    // kappa 10, two pitch bins and mean proposals after a release; plug-mean.toml, with which its
+    // results ran, is the same but for its 20 validation episodes.
     let plug = load::<LearnerConfig>(root.join("learner-plug.toml")).unwrap();
     expected.modular.kappa = 10;
     expected.hgcil.ensemble = 1;
     expected.modular.pitch_bins = 2;
     expected.modular.mean_proposals = 0.5;
     assert_eq!(plug, expected);
-    let results = root.join("../docs/results/usb-plug");
+    // plug-mean.toml, plug-bins-share.toml and plug-one-state.toml ran with 20.
+    expected.validation.episodes = 20;
     let mean = load::<LearnerConfig>(results.join("plug-mean.toml")).unwrap();
     assert_eq!(mean, expected);
     // The earlier plug configs, as their results ran: plug-bins-share.toml before mean
