@@ -42,6 +42,12 @@ def force(row):
     return sum(value(row, c) ** 2 for c in COMPONENTS[:3]) ** 0.5
 
 
+def mean(key, rows, sign=1.0, absolute=False):
+    vals = [sign * value(r, key) for r in rows if r is not None]
+    vals = [abs(v) for v in vals] if absolute else vals
+    return statistics.mean(vals) if vals else float("nan")
+
+
 def main():
     args = sys.argv[1:]
     limit = [40.0, 40.0, 40.0, 3.0, 3.0, 3.0]
@@ -71,7 +77,7 @@ def main():
         if end != "collision":
             continue
         first = rows[0]
-        contact = next((r for r in rows[1:] if force(r) >= CONTACT_N), rows[-1])
+        contact = first_contact or rows[-1]
         last = rows[-1]
         over = [c for c, lim in zip(COMPONENTS, limit) if abs(value(last, c)) >= lim]
         print(
@@ -89,12 +95,6 @@ def main():
         c = classes.get(where)
         if not c:
             continue
-
-        def mean(key, rows_of, sign=1.0, absolute=False):
-            vals = [sign * value(r, key) for r in rows_of if r is not None]
-            vals = [abs(v) for v in vals] if absolute else vals
-            return statistics.mean(vals) if vals else float("nan")
-
         starts = [s for _, s, _ in c]
         contacts = [k for _, _, k in c]
         steps = [int(k["step"]) for k in contacts if k is not None]
