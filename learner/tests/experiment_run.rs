@@ -448,6 +448,71 @@ tables = ["collision"]
     assert_eq!(rows(&md, "| l-a2 | none | - | 1 |").len(), 1, "{md}");
 }
 
+/// `[eval] policy = "validation"` evaluates each run with the policy its own checks ran: a block
+/// validated stochastically is evaluated stochastically, the other block deterministically, and
+/// a second `experiment run` finds both evaluations current.
+#[test]
+fn each_run_is_evaluated_as_its_validation_checks_ran() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("own-policy.toml");
+    std::fs::write(
+        &spec,
+        r#"
+seeds = [0]
+total_steps = 150
+[overrides]
+checkpoint_every = 0
+sac = { hidden = [16, 16], batch_size = 16, learning_starts = 50, buffer_capacity = 1000, cuda = false }
+[[runs]]
+tasks = ["l-a2"]
+methods = ["none"]
+[[runs]]
+tasks = ["l-a2"]
+methods = ["none"]
+variant = "stochastic"
+overrides = { validation.policy = "stochastic" }
+[eval]
+episodes_per_group = 1
+policy = "validation"
+[report]
+tables = ["table1"]
+"#,
+    )
+    .unwrap();
+    let out_dir = tmp.path().join("runs");
+    let run = || {
+        ok(learner(&[
+            "experiment",
+            "run",
+            "--spec",
+            spec.to_str().unwrap(),
+            "--jobs",
+            "2",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]))
+    };
+    run();
+    let policy_of = |name: &str| {
+        let json: serde_json::Value =
+            serde_json::from_str(&read(&out_dir.join(name).join("eval.json"))).unwrap();
+        json["policy"].as_str().unwrap().to_owned()
+    };
+    assert_eq!(policy_of("l-a2-none-s0"), "deterministic");
+    assert_eq!(policy_of("l-a2-none-stochastic-s0"), "stochastic");
+    let md = read(&out_dir.join("report/report.md"));
+    assert!(
+        md.contains("each run's validation policy") && !md.contains("--policy"),
+        "{md}"
+    );
+    let again = run();
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        !stderr.contains("Table 1: evaluating"),
+        "both evaluations are current: {stderr}"
+    );
+}
+
 #[test]
 fn bad_specs_name_file_line_and_field_and_dry_run_writes_nothing() {
     let tmp = tempfile::tempdir().unwrap();

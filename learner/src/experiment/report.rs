@@ -249,14 +249,19 @@ pub fn table1(spec: &Spec, plan: &Plan, c: &Collected) -> String {
             evaluated.len()
         ),
     };
+    let (flag, acting) = match spec.eval.policy.flag() {
+        Some(name) => (format!(" --policy {name}"), name.to_owned()),
+        None => (
+            String::new(),
+            "each run's validation policy (the one that chose its best)".to_owned(),
+        ),
+    };
     let mut s = format!(
-        "Table 1 protocol (`learner eval --checkpoint {} --policy {}`): {}, {}; trials per \
+        "Table 1 protocol (`learner eval --checkpoint {}{flag}`): {}, {acting}; trials per \
          start-pose group: {} (trial seeds from {}); success rate as mean (min-max) over the seeds; \
          average steps of the successful trials, mean over the seeds with a success.\n\n",
         spec.eval.checkpoint.name(),
-        spec.eval.policy.name(),
         policy,
-        spec.eval.policy.name(),
         spec.eval.episodes_per_group,
         spec.eval.seed
     );

@@ -148,8 +148,15 @@ impl EvalData {
     }
 
     /// Whether this evaluation is of the checkpoint the spec asks for (the final one, of
-    /// `steps` steps, or the run's current best, at `best_step`) with the spec's protocol.
-    pub fn matches(&self, steps: u64, best_step: Option<u64>, eval: &EvalSpec) -> bool {
+    /// `steps` steps, or the run's current best, at `best_step`) with the spec's protocol, and
+    /// the policy it names for a run with `config`.
+    pub fn matches(
+        &self,
+        steps: u64,
+        best_step: Option<u64>,
+        eval: &EvalSpec,
+        config: &LearnerConfig,
+    ) -> bool {
         let checkpoint = match eval.checkpoint {
             EvalCheckpoint::Last => self.checkpoint_steps == steps && !self.checkpoint_is_best,
             EvalCheckpoint::Best => {
@@ -159,7 +166,7 @@ impl EvalData {
         checkpoint
             && self.trials_per_group == eval.episodes_per_group
             && self.eval_seed == eval.seed
-            && self.policy == eval.policy
+            && self.policy == eval.policy.for_run(config)
             && !self.nominal_controller
     }
 }
@@ -173,8 +180,9 @@ pub fn best_step(dir: &Path) -> Option<u64> {
 
 /// Whether the run directory holds an evaluation of the checkpoint the spec asks for (the
 /// final one has `steps` steps).
-pub fn has_eval(dir: &Path, steps: u64, eval: &EvalSpec) -> bool {
-    EvalData::load(&dir.join(EVAL_JSON)).is_ok_and(|e| e.matches(steps, best_step(dir), eval))
+pub fn has_eval(dir: &Path, steps: u64, eval: &EvalSpec, config: &LearnerConfig) -> bool {
+    EvalData::load(&dir.join(EVAL_JSON))
+        .is_ok_and(|e| e.matches(steps, best_step(dir), eval, config))
 }
 
 /// A finished run as the report uses it.
@@ -209,7 +217,7 @@ pub fn load_run(
     let eval = match eval {
         Some(spec) => EvalData::load(&dir.join(EVAL_JSON))
             .ok()
-            .filter(|e| e.matches(steps, best_step(dir), spec)),
+            .filter(|e| e.matches(steps, best_step(dir), spec, &run.config)),
         None => None,
     };
     Ok(RunData {
@@ -222,6 +230,7 @@ pub fn load_run(
 
 #[cfg(test)]
 mod tests {
+    use super::super::spec::EvalPolicyChoice;
     use super::*;
 
     fn eval_at(checkpoint_steps: u64, checkpoint_is_best: bool) -> EvalData {
@@ -239,6 +248,7 @@ mod tests {
 
     #[test]
     fn an_evaluation_matches_only_the_checkpoint_the_spec_asks_for() {
+        let cfg = LearnerConfig::default();
         let last = EvalSpec::default();
         assert_eq!(last.checkpoint, EvalCheckpoint::Last);
         let best = EvalSpec {
@@ -246,29 +256,58 @@ mod tests {
             ..EvalSpec::default()
         };
         // The final checkpoint (30,000 steps) of a run whose best is at 12,000.
-        assert!(eval_at(30_000, false).matches(30_000, Some(12_000), &last));
-        assert!(!eval_at(30_000, false).matches(30_000, Some(12_000), &best));
-        assert!(eval_at(12_000, true).matches(30_000, Some(12_000), &best));
-        assert!(!eval_at(12_000, true).matches(30_000, Some(12_000), &last));
+        assert!(eval_at(30_000, false).matches(30_000, Some(12_000), &last, &cfg));
+        assert!(!eval_at(30_000, false).matches(30_000, Some(12_000), &best, &cfg));
+        assert!(eval_at(12_000, true).matches(30_000, Some(12_000), &best, &cfg));
+        assert!(!eval_at(12_000, true).matches(30_000, Some(12_000), &last, &cfg));
         // A best that a longer run has since replaced is stale.
-        assert!(!eval_at(12_000, true).matches(40_000, Some(35_000), &best));
+        assert!(!eval_at(12_000, true).matches(40_000, Some(35_000), &best, &cfg));
         // Another protocol never matches.
         let fewer = EvalSpec {
             episodes_per_group: 5,
             ..last.clone()
         };
-        assert!(!eval_at(30_000, false).matches(30_000, None, &fewer));
+        assert!(!eval_at(30_000, false).matches(30_000, None, &fewer, &cfg));
         let stochastic = EvalSpec {
-            policy: shared::config::EvalPolicy::Stochastic,
+            policy: EvalPolicyChoice::Stochastic,
             ..last.clone()
         };
-        assert!(!eval_at(30_000, false).matches(30_000, None, &stochastic));
+        assert!(!eval_at(30_000, false).matches(30_000, None, &stochastic, &cfg));
         // Nor does the nominal controller's evaluation of the same checkpoint.
         let nominal = EvalData {
             nominal_controller: true,
             ..eval_at(30_000, false)
         };
-        assert!(!nominal.matches(30_000, None, &last));
+        assert!(!nominal.matches(30_000, None, &last, &cfg));
+    }
+
+    /// With `policy = "validation"` an evaluation is current when it ran the policy of the
+    /// run's own checks: deterministic for the default config, stochastic for a run validated
+    /// stochastically, deterministic again for a run without checks.
+    #[test]
+    fn a_validation_policy_evaluation_follows_each_runs_checks() {
+        use shared::config::EvalPolicy;
+        let by_validation = EvalSpec {
+            policy: EvalPolicyChoice::Validation,
+            ..EvalSpec::default()
+        };
+        let deterministic = eval_at(30_000, false);
+        let stochastic_eval = EvalData {
+            policy: EvalPolicy::Stochastic,
+            ..eval_at(30_000, false)
+        };
+        let default_run = LearnerConfig::default();
+        assert!(deterministic.matches(30_000, None, &by_validation, &default_run));
+        assert!(!stochastic_eval.matches(30_000, None, &by_validation, &default_run));
+
+        let mut stochastic_run = LearnerConfig::default();
+        stochastic_run.validation.policy = EvalPolicy::Stochastic;
+        assert!(stochastic_eval.matches(30_000, None, &by_validation, &stochastic_run));
+        assert!(!deterministic.matches(30_000, None, &by_validation, &stochastic_run));
+
+        let mut unchecked_run = stochastic_run.clone();
+        unchecked_run.validation.episodes = 0;
+        assert!(deterministic.matches(30_000, None, &by_validation, &unchecked_run));
     }
 
     fn planned(config: LearnerConfig) -> PlannedRun {

@@ -48,7 +48,7 @@ pub fn train_args(dir: &str, resume: bool) -> Vec<String> {
 
 /// `learner eval` arguments of the run in `dir`.
 pub fn eval_args(dir: &str, eval: &EvalSpec) -> Vec<String> {
-    vec![
+    let mut args = vec![
         "eval".to_owned(),
         "--run".to_owned(),
         dir.to_owned(),
@@ -58,13 +58,18 @@ pub fn eval_args(dir: &str, eval: &EvalSpec) -> Vec<String> {
         eval.seed.to_string(),
         "--checkpoint".to_owned(),
         eval.checkpoint.name().to_owned(),
-        "--policy".to_owned(),
-        eval.policy.name().to_owned(),
+    ];
+    // Without `--policy`, `learner eval` runs the run's own validation policy.
+    if let Some(policy) = eval.policy.flag() {
+        args.extend(["--policy".to_owned(), policy.to_owned()]);
+    }
+    args.extend([
         "--threads".to_owned(),
         "1".to_owned(),
         "--json".to_owned(),
         format!("{dir}/{EVAL_JSON}"),
-    ]
+    ]);
+    args
 }
 
 /// The generated configs of a run, as written into its directory before it starts.
@@ -350,7 +355,7 @@ pub fn run(spec: &Spec, opts: &RunOptions) -> anyhow::Result<()> {
         let mut eval_jobs = Vec::new();
         for (i, (run, dir)) in plan.runs.iter().zip(&dirs).enumerate() {
             if let RunState::Finished { steps } = rundir::inspect(dir, run)
-                && !rundir::has_eval(dir, steps, &spec.eval)
+                && !rundir::has_eval(dir, steps, &spec.eval, &run.config)
             {
                 eval_jobs.push(Job {
                     run: i,

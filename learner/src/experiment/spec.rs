@@ -143,9 +143,53 @@ pub struct EvalSpec {
     /// Which checkpoint of each run: `last` (the end of training, as the paper evaluates) or
     /// `best` (the run's best policy, `learner eval --checkpoint best`).
     pub checkpoint: EvalCheckpoint,
-    /// `deterministic` (tanh(mu)) or `stochastic` (the policy as in training): `learner eval
-    /// --policy`.
-    pub policy: shared::config::EvalPolicy,
+    /// `deterministic` (tanh(mu)), `stochastic` (the policy as in training), or `validation`
+    /// (each run as its own `[validation] policy` checked it): `learner eval --policy`.
+    pub policy: EvalPolicyChoice,
+}
+
+/// `[eval] policy`: one policy for every run, or each run's own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvalPolicyChoice {
+    Deterministic,
+    Stochastic,
+    /// The policy the run's validation checks ran, which chose its `best/` (deterministic for a
+    /// run without checks): `learner eval` without `--policy`. Why: where the runs of one spec
+    /// validate differently (A3 stochastically, the others deterministically; docs/RESULTS.md,
+    /// "A3 validated and evaluated by the stochastic policy"), one policy for all evaluates some
+    /// runs' bests as they were not chosen.
+    Validation,
+}
+
+impl EvalPolicyChoice {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Deterministic => "deterministic",
+            Self::Stochastic => "stochastic",
+            Self::Validation => "validation",
+        }
+    }
+
+    /// The policy `learner eval` runs for a run with `config` (as `learner eval` resolves its
+    /// default).
+    pub fn for_run(self, config: &LearnerConfig) -> shared::config::EvalPolicy {
+        use shared::config::EvalPolicy;
+        match self {
+            Self::Deterministic => EvalPolicy::Deterministic,
+            Self::Stochastic => EvalPolicy::Stochastic,
+            Self::Validation if config.validation.episodes > 0 => config.validation.policy,
+            Self::Validation => EvalPolicy::Deterministic,
+        }
+    }
+
+    /// `learner eval`'s `--policy` value; none for `validation`, whose default is the run's.
+    pub fn flag(self) -> Option<&'static str> {
+        match self {
+            Self::Validation => None,
+            other => Some(other.name()),
+        }
+    }
 }
 
 /// `[eval] checkpoint`.
@@ -171,7 +215,7 @@ impl Default for EvalSpec {
             episodes_per_group: 20,
             seed: 1_000_000,
             checkpoint: EvalCheckpoint::Last,
-            policy: shared::config::EvalPolicy::Deterministic,
+            policy: EvalPolicyChoice::Deterministic,
         }
     }
 }
@@ -720,6 +764,15 @@ overrides = { demonstrations = 1, modular = { end_to_end = true } }
         let args = super::super::runner::eval_args("runs/x", &stochastic.eval);
         let i = args.iter().position(|a| a == "--policy").unwrap();
         assert_eq!(args[i + 1], "stochastic");
+        // `validation` leaves the choice to `learner eval`, which runs the run's own.
+        let own = spec(&format!("{best}policy = \"validation\"\n")).unwrap();
+        assert_eq!(own.eval.policy, EvalPolicyChoice::Validation);
+        let args = super::super::runner::eval_args("runs/x", &own.eval);
+        assert!(!args.contains(&"--policy".to_owned()), "{args:?}");
+        let e = spec(&format!("{best}policy = \"greedy\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("greedy") && e.contains("validation"), "{e}");
         let e = spec(&format!("{SMALL}\n[eval]\ncheckpoint = \"first\"\n"))
             .unwrap_err()
             .to_string();

@@ -88,6 +88,18 @@ fn shipped_configs_parse() {
     // learner.toml documents the built-in defaults: it must not drift from them.
     let learner = load::<LearnerConfig>(root.join("learner.toml")).unwrap();
     assert_eq!(learner, LearnerConfig::default());
+    // learner-a3.toml is the defaults with 80 stochastic validation episodes; a3-stoch80.toml,
+    // with which its results ran, is the same.
+    let a3 = load::<LearnerConfig>(root.join("learner-a3.toml")).unwrap();
+    let mut stochastic_checks = LearnerConfig::default();
+    stochastic_checks.validation.episodes = 80;
+    stochastic_checks.validation.policy = EvalPolicy::Stochastic;
+    assert_eq!(a3, stochastic_checks);
+    let a3_results = root.join("../docs/results/a3-val80/a3-stoch80.toml");
+    assert_eq!(
+        load::<LearnerConfig>(a3_results).unwrap(),
+        stochastic_checks
+    );
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
     let mut expected = LearnerConfig::default();
