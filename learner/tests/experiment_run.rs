@@ -423,16 +423,7 @@ tables = ["collision"]
     )
     .unwrap();
     let out_dir = tmp.path().join("runs");
-    let out = learner(&[
-        "experiment",
-        "run",
-        "--spec",
-        spec.to_str().unwrap(),
-        "--jobs",
-        "2",
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
+    let out = experiment_run(&spec, &out_dir);
     let all = text(&out);
     assert!(!out.status.success(), "{all}");
     assert!(all.contains("1 of 2 runs failed"), "{all}");
@@ -448,6 +439,33 @@ tables = ["collision"]
     assert_eq!(rows(&md, "| l-a2 | none | - | 1 |").len(), 1, "{md}");
 }
 
+/// A spec of one seed and `total_steps` steps with tiny networks, followed by `rest`.
+fn tiny_spec(total_steps: u64, rest: &str) -> String {
+    format!(
+        r#"
+seeds = [0]
+total_steps = {total_steps}
+[overrides]
+checkpoint_every = 0
+sac = {{ hidden = [16, 16], batch_size = 16, learning_starts = 50, buffer_capacity = 1000, cuda = false }}
+{rest}"#
+    )
+}
+
+/// `learner experiment run --jobs 2` of `spec` into `out_dir`.
+fn experiment_run(spec: &Path, out_dir: &Path) -> Output {
+    learner(&[
+        "experiment",
+        "run",
+        "--spec",
+        spec.to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ])
+}
+
 /// `[eval] policy = "validation"` evaluates each run with the policy its own checks ran: a block
 /// validated stochastically is evaluated stochastically, the other block deterministically, and
 /// a second `experiment run` finds both evaluations current.
@@ -457,12 +475,9 @@ fn each_run_is_evaluated_as_its_validation_checks_ran() {
     let spec = tmp.path().join("own-policy.toml");
     std::fs::write(
         &spec,
-        r#"
-seeds = [0]
-total_steps = 150
-[overrides]
-checkpoint_every = 0
-sac = { hidden = [16, 16], batch_size = 16, learning_starts = 50, buffer_capacity = 1000, cuda = false }
+        tiny_spec(
+            150,
+            r#"
 [[runs]]
 tasks = ["l-a2"]
 methods = ["none"]
@@ -477,21 +492,11 @@ policy = "validation"
 [report]
 tables = ["table1"]
 "#,
+        ),
     )
     .unwrap();
     let out_dir = tmp.path().join("runs");
-    let run = || {
-        ok(learner(&[
-            "experiment",
-            "run",
-            "--spec",
-            spec.to_str().unwrap(),
-            "--jobs",
-            "2",
-            "--out",
-            out_dir.to_str().unwrap(),
-        ]))
-    };
+    let run = || ok(experiment_run(&spec, &out_dir));
     run();
     let policy_of = |name: &str| {
         let json: serde_json::Value =
@@ -565,16 +570,10 @@ fn one_experiment_at_a_time_per_directory_and_sigterm_checkpoints() {
     let spec = tmp.path().join("long.toml");
     std::fs::write(
         &spec,
-        r#"
-seeds = [0]
-total_steps = 100000
-[overrides]
-checkpoint_every = 0
-sac = { hidden = [16, 16], batch_size = 16, learning_starts = 50, buffer_capacity = 1000, cuda = false }
-[[runs]]
-tasks = ["l-a2"]
-methods = ["none"]
-"#,
+        tiny_spec(
+            100_000,
+            "[[runs]]\ntasks = [\"l-a2\"]\nmethods = [\"none\"]\n",
+        ),
     )
     .unwrap();
     let out_dir = tmp.path().join("runs");
