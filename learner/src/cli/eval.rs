@@ -97,11 +97,7 @@ fn parse_policy(s: &str) -> Result<EvalPolicy, String> {
 /// The policy the validation checks of the run in `run` ran: the one its `best/` was chosen by.
 fn validation_policy(run: &std::path::Path) -> anyhow::Result<EvalPolicy> {
     let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
-    Ok(if cfg.validation.episodes > 0 {
-        cfg.validation.policy
-    } else {
-        EvalPolicy::Deterministic
-    })
+    Ok(cfg.validation.checked_policy())
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {

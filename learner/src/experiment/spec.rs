@@ -163,32 +163,25 @@ pub enum EvalPolicyChoice {
 }
 
 impl EvalPolicyChoice {
-    pub fn name(self) -> &'static str {
+    /// The one policy for every run; none for `validation`.
+    fn fixed(self) -> Option<shared::config::EvalPolicy> {
+        use shared::config::EvalPolicy;
         match self {
-            Self::Deterministic => "deterministic",
-            Self::Stochastic => "stochastic",
-            Self::Validation => "validation",
+            Self::Deterministic => Some(EvalPolicy::Deterministic),
+            Self::Stochastic => Some(EvalPolicy::Stochastic),
+            Self::Validation => None,
         }
     }
 
-    /// The policy `learner eval` runs for a run with `config` (as `learner eval` resolves its
-    /// default).
+    /// The policy `learner eval` runs for a run with `config`.
     pub fn for_run(self, config: &LearnerConfig) -> shared::config::EvalPolicy {
-        use shared::config::EvalPolicy;
-        match self {
-            Self::Deterministic => EvalPolicy::Deterministic,
-            Self::Stochastic => EvalPolicy::Stochastic,
-            Self::Validation if config.validation.episodes > 0 => config.validation.policy,
-            Self::Validation => EvalPolicy::Deterministic,
-        }
+        self.fixed()
+            .unwrap_or_else(|| config.validation.checked_policy())
     }
 
     /// `learner eval`'s `--policy` value; none for `validation`, whose default is the run's.
     pub fn flag(self) -> Option<&'static str> {
-        match self {
-            Self::Validation => None,
-            other => Some(other.name()),
-        }
+        self.fixed().map(shared::config::EvalPolicy::name)
     }
 }
 

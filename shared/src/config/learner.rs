@@ -191,6 +191,16 @@ impl ValidationConfig {
     pub fn trials_per_group(&self) -> u32 {
         self.episodes / 4
     }
+
+    /// The policy the checks run, the one that chooses `best/`: `policy`, or deterministic when
+    /// there are no checks (`episodes = 0`). `learner eval` runs it by default.
+    pub fn checked_policy(&self) -> EvalPolicy {
+        if self.episodes > 0 {
+            self.policy
+        } else {
+            EvalPolicy::Deterministic
+        }
+    }
 }
 
 impl Default for ValidationConfig {
