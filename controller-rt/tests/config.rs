@@ -2,11 +2,10 @@
 //! header claims.
 
 use shared::config::ControllerConfig;
-use std::path::Path;
 
 #[test]
 fn shipped_config_parses_and_equals_the_defaults() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/controller.toml");
+    let path = shared::workspace_root().join("configs/controller.toml");
     let cfg: ControllerConfig = shared::config::load(&path).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(cfg, ControllerConfig::default());
 }

@@ -3,12 +3,10 @@
 //! ExecStart points at the installed binary; the test points it at the freshly built one, since
 //! verify checks that the command exists.
 
-use std::path::Path;
 use std::process::Command;
 
 fn unit_text() -> String {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/systemd/controller-rt.service");
+    let path = shared::workspace_root().join("configs/systemd/controller-rt.service");
     std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 

@@ -3,14 +3,11 @@
 //! run's config and an Indexed Job with one completion per run. (The Slurm script's tasks are
 //! executed in `experiment_run.rs`.)
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .canonicalize()
-        .unwrap()
+    shared::workspace_root().canonicalize().unwrap()
 }
 
 fn spec(name: &str) -> String {

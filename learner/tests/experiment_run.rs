@@ -17,10 +17,7 @@ const RUNS: [&str; 4] = [
 ];
 
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .canonicalize()
-        .unwrap()
+    shared::workspace_root().canonicalize().unwrap()
 }
 
 fn smoke_spec() -> String {

@@ -30,9 +30,11 @@ fn chromium() -> PathBuf {
     }
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } == 0 {
-        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+        let root = shared::workspace_root();
         let status = Command::new("make")
-            .args(["-s", "-C", root, "setup-chromium"])
+            .args(["-s", "-C"])
+            .arg(root)
+            .arg("setup-chromium")
             .status();
         if let (Ok(s), Some(p)) = (status, find())
             && s.success()

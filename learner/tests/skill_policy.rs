@@ -280,7 +280,7 @@ fn finetuning_on_an_adapted_profile_uses_its_step_budget_and_lowers_the_loss() {
 /// some runs and not in others): HGCIL must clear the bar and be no worse.
 #[test]
 fn skill_policy_on_simulator_demonstrations_reaches_the_goal() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/demos");
+    let dir = shared::workspace_root().join("configs/demos");
     if !dir.is_dir() {
         println!("{} absent: skipped", dir.display());
         return;

@@ -355,7 +355,7 @@ fn too_few_samples_for_the_basis_is_an_error_naming_the_source() {
 /// `sim` crate has written them to `configs/demos/`; skipped (with a note) otherwise.
 #[test]
 fn simulator_demonstrations_fit_to_the_reproduction_bar() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/demos");
+    let dir = shared::workspace_root().join("configs/demos");
     if !dir.is_dir() {
         println!("{} absent: nothing to fit", dir.display());
         return;

@@ -92,7 +92,7 @@ fn ur_rtde_receive_and_servo_l() {
         .sample_start_pose()
         .to_ur();
     let (_emulator, host) = start_emulator();
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/test_ur_rtde.py");
+    let script = shared::workspace_root().join("sim/tests/python/test_ur_rtde.py");
     let pose_arg = start.map(|v| format!("{v:.17e}")).join(",");
     let mut child = Killed(
         Command::new(py)

@@ -328,7 +328,7 @@ mod tests {
     /// filled in, and a run with another setting is still a conflict.
     #[test]
     fn a_run_trained_directly_matches_its_plan_by_the_resolved_config() {
-        let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/learner.toml");
+        let shipped = shared::workspace_root().join("configs/learner.toml");
         let mut plan: LearnerConfig = shared::config::load(shipped).unwrap();
         plan.task = "l-a4".to_owned();
         plan.method = shared::config::Method::Admp;

@@ -108,7 +108,7 @@ mod tests {
     #[test]
     fn defaults_and_the_shipped_file_are_valid() {
         parse::<ServeConfig>("", "serve.toml").unwrap();
-        let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/serve.toml");
+        let shipped = shared::workspace_root().join("configs/serve.toml");
         let cfg: ServeConfig = shared::config::load(shipped).unwrap();
         assert_eq!(cfg.bind_addr().map(|a| a.ip().is_loopback()), Some(true));
     }

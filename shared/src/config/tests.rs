@@ -83,7 +83,7 @@ fn bad_enum_value_is_named() {
 
 #[test]
 fn shipped_configs_parse() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let root = crate::workspace_root().join("configs");
     load::<ControllerConfig>(root.join("controller.toml")).unwrap();
     // learner.toml documents the built-in defaults: it must not drift from them.
     let learner = load::<LearnerConfig>(root.join("learner.toml")).unwrap();

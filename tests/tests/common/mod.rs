@@ -15,10 +15,7 @@ pub const UNIT_BINDIR: &str = "/usr/local/bin/";
 pub const UNIT_SYSCONFDIR: &str = "/etc/adaptive-insertion";
 
 pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ lives in the workspace")
-        .to_path_buf()
+    shared::workspace_root()
 }
 
 /// The directory holding the workspace's binaries (`controller-rt`, `learner`, `sim`, ...),
