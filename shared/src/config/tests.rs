@@ -107,6 +107,15 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
     assert_eq!(scale, expected);
+    // learner-a4.toml is learner-scale.toml with the coupling term's reach on x at 10 and 80
+    // validation episodes; a4-cx10.toml, with which its results ran, is the same.
+    let a4 = load::<LearnerConfig>(root.join("learner-a4.toml")).unwrap();
+    let mut a4_expected = expected.clone();
+    a4_expected.dmp.coupling_scale[0] = 10.0;
+    a4_expected.validation.episodes = 80;
+    assert_eq!(a4, a4_expected);
+    let a4_results = root.join("../docs/results/a4-val80/a4-cx10.toml");
+    assert_eq!(load::<LearnerConfig>(a4_results).unwrap(), a4_expected);
     // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
     // five skill policies and 80 validation episodes; usb-val80.toml, with which the 80 ran, is
     // the same.
