@@ -725,6 +725,55 @@ fn eval_loads_the_skill_policies_the_run_trained() {
     assert!(group_rows(&again).len() == 4 && group_rows(&loaded).len() == 4);
 }
 
+/// `--max-subgoal-rotation-deg` bounds the rotation from the pose to the subgoal with the run's
+/// own skill policies: the trace's subgoals turn by less than without it, the table names the
+/// bound and the one the run trained with, and an out-of-range bound is refused.
+#[test]
+fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("admp.toml");
+    std::fs::write(&cfg, tiny_admp()).unwrap();
+    let run = dir.path().join("run");
+    train(&cfg, &run, &["--steps", "60"]);
+    let largest_rotation = |name: &str, extra: &[&str]| {
+        let (md, trace) = (
+            dir.path().join(format!("{name}.md")),
+            dir.path().join(format!("{name}.csv")),
+        );
+        let mut args = vec!["--nominal", "--trace", trace.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        eval_two_per_group(&run, &md, &args);
+        let largest = action_rows(&trace, &["sub_deg"])
+            .iter()
+            .map(|r| r[0])
+            .fold(0.0, f64::max);
+        (std::fs::read_to_string(md).unwrap(), largest)
+    };
+    let (free_md, free) = largest_rotation("free", &[]);
+    assert!(!free_md.contains("subgoal rotation bound"), "{free_md}");
+    let (bounded_md, bounded) = largest_rotation("bounded", &["--max-subgoal-rotation-deg", "0.2"]);
+    assert!(
+        bounded_md.contains("; subgoal rotation bound: 0.2 deg (trained with none)."),
+        "{bounded_md}"
+    );
+    assert!(
+        free > 0.4,
+        "the tiny policy's subgoals turn by {free} deg at most"
+    );
+    assert!(bounded < free, "bounded {bounded} deg, free {free} deg");
+    let err = learner_fails(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--max-subgoal-rotation-deg",
+        "200",
+    ]);
+    assert!(
+        err.contains("--max-subgoal-rotation-deg 200 is out of range"),
+        "{err}"
+    );
+}
+
 /// Without `--policy`, eval runs the policy the run's validation checks ran: the one that chose
 /// `best/`.
 #[test]

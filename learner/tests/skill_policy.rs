@@ -30,6 +30,7 @@ fn small_config() -> HgcilConfig {
         validation_fraction: 0.1,
         finetune_steps: 100,
         ensemble: 1,
+        ..HgcilConfig::default()
     }
 }
 
@@ -99,6 +100,70 @@ fn triplet_counts_match_the_formula() {
     assert_eq!(
         val,
         (policy.meta.train.samples as f64 * 0.1).round() as usize
+    );
+}
+
+/// `augment_copies` jittered copies of every triplet sample join the dataset; the goal-hold
+/// samples are not copied, and with augmentation off there are no copies whatever the count.
+#[test]
+fn augmentation_adds_the_configured_copies_of_the_triplets() {
+    let trajs = profile(2, 1);
+    let samples = |augment: bool, copies: u32, std: [f64; 2]| {
+        SkillPolicy::train(
+            PolicyKind::Hgcil,
+            &trajs,
+            &TrainOptions {
+                config: HgcilConfig {
+                    max_epochs: 1,
+                    augment_copies: copies,
+                    augment_std: std,
+                    ..small_config()
+                },
+                seed: 0,
+                augment,
+            },
+        )
+        .unwrap()
+        .meta
+        .train
+        .samples
+    };
+    let triplets = 2 * triplet_count(LEN, LEN - 1);
+    let hold = 2 * (LEN - 1);
+    assert_eq!(samples(false, 3, [0.005, 0.0175]), triplets + hold);
+    assert_eq!(samples(true, 1, [0.002, 0.0175]), 2 * triplets + hold);
+    assert_eq!(samples(true, 3, [0.005, 0.0175]), 4 * triplets + hold);
+    assert_eq!(samples(true, 0, [0.005, 0.0175]), triplets + hold);
+}
+
+/// The jitter's scale is `augment_std`: a wider jitter spreads the training inputs' positions,
+/// which the input normaliser's position scale measures.
+#[test]
+fn augment_std_sets_the_spread_of_the_jittered_poses() {
+    let trajs = profile(2, 1);
+    let position_scale = |std_m: f64| {
+        let policy = SkillPolicy::train(
+            PolicyKind::Hgcil,
+            &trajs,
+            &TrainOptions {
+                config: HgcilConfig {
+                    max_epochs: 1,
+                    augment_copies: 3,
+                    augment_std: [std_m, 0.0175],
+                    validation_fraction: 0.0,
+                    ..small_config()
+                },
+                seed: 0,
+                augment: true,
+            },
+        )
+        .unwrap();
+        policy.meta.input.scale[0]
+    };
+    let (narrow, wide) = (position_scale(0.0), position_scale(0.02));
+    assert!(
+        wide > narrow * 1.2,
+        "position scale {wide} with 20 mm jitter, {narrow} with none"
     );
 }
 
@@ -366,4 +431,49 @@ fn an_ensemble_averages_its_members_steps_and_misses_the_subgoals_by_less() {
         "the members must differ by their seeds"
     );
     assert!(ensemble_err / n < mean_member);
+}
+
+/// `subgoal_within` shortens the subgoal's rotation to the bound about the same axis and keeps
+/// its translation; a bound above the step, or none, leaves the subgoal as `subgoal` gives it.
+#[test]
+fn a_bound_on_the_subgoal_rotation_shortens_it_about_the_same_axis() {
+    let trajs = profile(3, 5);
+    let opts = TrainOptions {
+        config: HgcilConfig {
+            max_epochs: 3,
+            ..small_config()
+        },
+        seed: 2,
+        augment: true,
+    };
+    let ensemble = SkillEnsemble::train(PolicyKind::Hgcil, &trajs, &opts, 2).unwrap();
+    let goal = *trajs[0].last().unwrap();
+    // Starts 5-10 mm and 2.5-5 deg off the path: most steps turn by more than 0.2 deg.
+    let starts = perturbed(&trajs[0][5], 10, 4);
+    let bound = 0.2f64.to_radians();
+    let mut bounded = 0;
+    for p in &starts {
+        let free = ensemble.subgoal(p, &goal);
+        assert_eq!(ensemble.subgoal_within(p, &goal, f64::INFINITY), free);
+        let within = ensemble.subgoal_within(p, &goal, bound);
+        assert!((within.position - free.position).norm() < 1e-12);
+        let (free_step, within_step) = (p.error_to(&free), p.error_to(&within));
+        let angle = |s: &[f64; 6]| Vector3::new(s[3], s[4], s[5]).norm();
+        let free_angle = angle(&free_step);
+        if free_angle > bound {
+            bounded += 1;
+            assert!(
+                (angle(&within_step) - bound).abs() < 1e-9,
+                "{within_step:?}"
+            );
+            let (a, b) = (
+                Vector3::new(free_step[3], free_step[4], free_step[5]),
+                Vector3::new(within_step[3], within_step[4], within_step[5]),
+            );
+            assert!(a.normalize().dot(&b.normalize()) > 1.0 - 1e-9);
+        } else {
+            assert_eq!(within, free);
+        }
+    }
+    assert!(bounded > 0, "no start turned by more than the bound");
 }

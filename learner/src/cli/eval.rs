@@ -39,6 +39,11 @@ pub struct EvalArgs {
     /// same order; action scale, each in [-1, 1]) for every trial instead of the checkpoint's.
     #[arg(long, value_name = "C1,...,C6,D1,...,D6", value_parser = parse_dmp, allow_hyphen_values = true)]
     pub dmp: Option<DmpVector>,
+    /// Bound the rotation from the pose to the subgoal to this many degrees (0: no bound) in
+    /// place of the run's `hgcil.max_subgoal_rotation_deg`; the run's skill policies are used
+    /// as they are (docs/learning.md, "The IL agent").
+    #[arg(long, value_name = "DEG")]
+    pub max_subgoal_rotation_deg: Option<f64>,
     /// Markdown output; default `<run>/eval.md`.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -128,6 +133,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             policy,
             nominal: args.nominal,
             dmp: args.dmp.map(|d| d.0),
+            max_subgoal_rotation_deg: args.max_subgoal_rotation_deg,
         },
         trace.as_mut(),
     )?;

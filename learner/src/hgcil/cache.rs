@@ -49,7 +49,12 @@ impl Inputs {
             seed: opts.seed,
             augment: opts.augment,
             members: members.max(1),
-            config: opts.config.clone(),
+            // The bound on the subgoal's rotation applies when the trained policies are
+            // queried, not to their training: runs that differ in it share their policies.
+            config: HgcilConfig {
+                max_subgoal_rotation_deg: HgcilConfig::default().max_subgoal_rotation_deg,
+                ..opts.config.clone()
+            },
             profile: trajectories
                 .iter()
                 .map(|t| t.iter().map(Pose::to_array).collect())
@@ -232,6 +237,19 @@ mod tests {
         let (loaded, source) = train_or_load(kind, &profile(), &opts(3), 2, &cache).unwrap();
         assert_eq!(source, SkillSource::Loaded);
         assert_eq!(step(&loaded), step(&trained));
+
+        // The bound on the subgoal's rotation is not an input of the training.
+        let mut bounded = opts(3);
+        bounded.config.max_subgoal_rotation_deg = 5.0;
+        let (_, source) = train_or_load(kind, &profile(), &bounded, 2, &cache).unwrap();
+        assert_eq!(source, SkillSource::Loaded);
+        let mut jittered = opts(3);
+        jittered.config.augment_std = [0.004, 0.0175];
+        let (_, source) = train_or_load(kind, &profile(), &jittered, 2, &cache).unwrap();
+        assert!(
+            matches!(&source, SkillSource::Trained { why, .. } if why.contains("hgcil config")),
+            "{source:?}"
+        );
 
         let (_, source) = train_or_load(kind, &profile(), &opts(4), 2, &cache).unwrap();
         match source {

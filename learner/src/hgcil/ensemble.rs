@@ -104,6 +104,12 @@ impl SkillEnsemble {
 
     /// The subgoal for the current pose `p` and the goal: `p` moved by the members' mean step.
     pub fn subgoal(&self, p: &Pose, goal: &Pose) -> Pose {
+        self.subgoal_within(p, goal, f64::INFINITY)
+    }
+
+    /// [`Self::subgoal`] with the mean step's rotation shortened to at most `max_rotation`
+    /// (rad) about the same axis (`HgcilConfig::max_subgoal_rotation`); the translation is kept.
+    pub fn subgoal_within(&self, p: &Pose, goal: &Pose, max_rotation: f64) -> Pose {
         let mut mean = [0.0; 6];
         for m in &self.members {
             let step = m.step(p, goal);
@@ -111,6 +117,12 @@ impl SkillEnsemble {
         }
         let n = self.members.len() as f64;
         mean.iter_mut().for_each(|a| *a /= n);
+        let rotation = (mean[3] * mean[3] + mean[4] * mean[4] + mean[5] * mean[5]).sqrt();
+        if rotation > max_rotation {
+            mean[3..]
+                .iter_mut()
+                .for_each(|a| *a *= max_rotation / rotation);
+        }
         features::apply(p, &mean)
     }
 }

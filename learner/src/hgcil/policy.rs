@@ -44,9 +44,10 @@ pub struct TrainOptions {
     pub config: HgcilConfig,
     /// Seeds weight init, dropout, the split and the batch order.
     pub seed: u64,
-    /// Add to every training sample a copy whose current pose is jittered (2 mm, 1 deg standard
-    /// deviation) with the same subgoal, so the policy learns to steer back to the path (our
-    /// addition, not in the paper; applied to HGCIL and BC alike). Not in `HgcilConfig`.
+    /// Add to every training sample copies whose current pose is jittered with the same subgoal
+    /// (`HgcilConfig::augment_copies` of them, by `augment_std`; by default one, 2 mm and 1 deg
+    /// standard deviation), so the policy learns to steer back to the path (our addition, not in
+    /// the paper; applied to HGCIL and BC alike).
     pub augment: bool,
 }
 
@@ -135,7 +136,7 @@ fn raw_samples(
     w_s: usize,
     w_m: usize,
     q_ref: &UnitQuaternion<f64>,
-    augment: bool,
+    augment: Augmentation,
     rng: &mut ChaCha8Rng,
 ) -> (Vec<f64>, Vec<f64>) {
     let mut x = Vec::new();
@@ -147,8 +148,8 @@ fn raw_samples(
                 for (t, l, h) in triplet_indices(n, w_s, w_m) {
                     x.extend(hgcil_input(&traj[t], &traj[h], q_ref));
                     y.extend(features::step(&traj[t], &traj[l]));
-                    if augment {
-                        let p = jitter(&traj[t], rng);
+                    for _ in 0..augment.copies {
+                        let p = jitter(&traj[t], augment.std, rng);
                         x.extend(hgcil_input(&p, &traj[h], q_ref));
                         y.extend(features::step(&p, &traj[l]));
                     }
@@ -160,7 +161,11 @@ fn raw_samples(
                 if n >= 2 {
                     let goal = traj[n - 1];
                     for k in 0..w_s.min(n - 1) {
-                        let p = if k == 0 { goal } else { jitter(&goal, rng) };
+                        let p = if k == 0 {
+                            goal
+                        } else {
+                            jitter(&goal, HOLD_JITTER, rng)
+                        };
                         x.extend(hgcil_input(&p, &goal, q_ref));
                         y.extend(features::step(&p, &goal));
                     }
@@ -171,8 +176,8 @@ fn raw_samples(
                     let target = traj[(t + w_m).min(n - 1)];
                     x.extend(features::encode(&traj[t], q_ref));
                     y.extend(features::step(&traj[t], &target));
-                    if augment {
-                        let p = jitter(&traj[t], rng);
+                    for _ in 0..augment.copies {
+                        let p = jitter(&traj[t], augment.std, rng);
                         x.extend(features::encode(&p, q_ref));
                         y.extend(features::step(&p, &target));
                     }
@@ -192,7 +197,24 @@ fn torch_rng_lock() -> std::sync::MutexGuard<'static, ()> {
 }
 
 /// Standard deviations of the goal-hold jitter: m and rad.
-const HOLD_JITTER: (f64, f64) = (0.002, 0.0175);
+const HOLD_JITTER: [f64; 2] = [0.002, 0.0175];
+
+/// The jittered copies of the path's samples: how many per sample, and the standard deviations
+/// (m, rad) of the jitter (`HgcilConfig::augment_copies`, `augment_std`).
+#[derive(Debug, Clone, Copy)]
+struct Augmentation {
+    copies: u32,
+    std: [f64; 2],
+}
+
+impl Augmentation {
+    fn of(augment: bool, cfg: &HgcilConfig) -> Self {
+        Self {
+            copies: if augment { cfg.augment_copies } else { 0 },
+            std: cfg.augment_std,
+        }
+    }
+}
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     use rand::Rng;
@@ -201,9 +223,9 @@ fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
-fn jitter(p: &Pose, rng: &mut ChaCha8Rng) -> Pose {
-    let dp = nalgebra::Vector3::from_fn(|_, _| gauss(rng) * HOLD_JITTER.0);
-    let dr = nalgebra::Vector3::from_fn(|_, _| gauss(rng) * HOLD_JITTER.1);
+fn jitter(p: &Pose, std: [f64; 2], rng: &mut ChaCha8Rng) -> Pose {
+    let dp = nalgebra::Vector3::from_fn(|_, _| gauss(rng) * std[0]);
+    let dr = nalgebra::Vector3::from_fn(|_, _| gauss(rng) * std[1]);
     Pose::new(
         p.position + dp,
         UnitQuaternion::from_scaled_axis(dr) * p.orientation,
@@ -241,7 +263,7 @@ impl SkillPolicy {
             w_s,
             w_m,
             &q_ref,
-            opts.augment,
+            Augmentation::of(opts.augment, &opts.config),
             &mut data_rng,
         );
         let width = kind.input_width();
@@ -333,7 +355,7 @@ impl SkillPolicy {
             w_s,
             w_m,
             &self.q_ref,
-            self.meta.augment,
+            Augmentation::of(self.meta.augment, cfg),
             &mut data_rng,
         );
         if x.is_empty() {

@@ -243,6 +243,9 @@ pub struct EvalActor {
     pub nominal: bool,
     /// These DMP parameters frozen for every trial, in place of the checkpoint's.
     pub dmp: Option<[f64; DMP_PARAMS]>,
+    /// This bound on the subgoal's rotation (deg, 0: none) in place of the run's
+    /// `hgcil.max_subgoal_rotation_deg`; the IL agent's skill policies stay the run's.
+    pub max_subgoal_rotation_deg: Option<f64>,
 }
 
 fn format_vector(p: &[f64]) -> String {
@@ -272,6 +275,10 @@ pub struct EvalReport {
     /// The nominal controller acted, not the checkpoint's policy (`policy` is then unused).
     pub nominal_controller: bool,
     pub dmp: DmpSource,
+    /// The bound on the subgoal's rotation the trials ran with (deg, 0: none), and the one the
+    /// run trained with.
+    pub max_subgoal_rotation_deg: f64,
+    pub trained_max_subgoal_rotation_deg: f64,
     pub groups: Vec<GroupResult>,
 }
 
@@ -311,10 +318,31 @@ impl EvalReport {
         } else {
             format!("{} policy", self.policy.name())
         };
+        let bound = |deg: f64| {
+            if deg > 0.0 {
+                format!("{deg} deg")
+            } else {
+                "none".to_owned()
+            }
+        };
+        let rotation = if self.max_subgoal_rotation_deg != self.trained_max_subgoal_rotation_deg {
+            format!(
+                "; subgoal rotation bound: {} (trained with {})",
+                bound(self.max_subgoal_rotation_deg),
+                bound(self.trained_max_subgoal_rotation_deg)
+            )
+        } else if self.max_subgoal_rotation_deg > 0.0 {
+            format!(
+                "; subgoal rotation bound: {}",
+                bound(self.max_subgoal_rotation_deg)
+            )
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             s,
             "Checkpoint `{}` ({} training steps{}); {actor}, {} trials per start-pose \
-             group, seed {}; DMP parameters: {dmp}.\n",
+             group, seed {}; DMP parameters: {dmp}{rotation}.\n",
             self.checkpoint.display(),
             self.checkpoint_steps,
             if self.checkpoint_is_best && self.best_by_validation {
@@ -440,7 +468,15 @@ pub fn evaluate_run(
     trace: Option<&mut Vec<TraceRow>>,
 ) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
-    let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
+    let mut cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
+    let trained_max_subgoal_rotation_deg = cfg.hgcil.max_subgoal_rotation_deg;
+    if let Some(deg) = actor.max_subgoal_rotation_deg {
+        anyhow::ensure!(
+            deg.is_finite() && (0.0..=180.0).contains(&deg),
+            "--max-subgoal-rotation-deg {deg} is out of range [0, 180]"
+        );
+        cfg.hgcil.max_subgoal_rotation_deg = deg;
+    }
     let controller_cfg: ControllerConfig = shared::config::load(run.join("controller.toml"))?;
     let (dir, is_best) = choose_checkpoint(run, choice)?;
     let env = build_insertion_env(&cfg, &controller_cfg, Some(&skill_cache_dir(run)))?;
@@ -507,6 +543,8 @@ pub fn evaluate_run(
         policy: actor.policy,
         nominal_controller: actor.nominal,
         dmp,
+        max_subgoal_rotation_deg: cfg.hgcil.max_subgoal_rotation_deg,
+        trained_max_subgoal_rotation_deg,
         groups,
     })
 }

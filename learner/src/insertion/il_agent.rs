@@ -219,7 +219,8 @@ impl SubgoalPolicy for AdmpAgent {
     }
 
     fn subgoal(&mut self, pose: &Pose, goal: &Pose) -> Pose {
-        self.policy.subgoal(pose, goal)
+        self.policy
+            .subgoal_within(pose, goal, self.hgcil.max_subgoal_rotation())
     }
 
     fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
@@ -238,6 +239,8 @@ impl SubgoalPolicy for AdmpAgent {
 /// DEMO: the skill policy trained on the new task's own demonstrations.
 pub struct DemoAgent {
     policy: SkillEnsemble,
+    /// `HgcilConfig::max_subgoal_rotation`.
+    max_rotation: f64,
 }
 
 impl DemoAgent {
@@ -254,7 +257,10 @@ impl DemoAgent {
             .collect();
         let policy = train_skill(&profile, hgcil, seed, skill_cache)
             .context("training the skill policy on the task's demonstrations")?;
-        Ok(Self { policy })
+        Ok(Self {
+            policy,
+            max_rotation: hgcil.max_subgoal_rotation(),
+        })
     }
 }
 
@@ -269,11 +275,12 @@ impl SubgoalPolicy for DemoAgent {
         Ok(())
     }
     fn subgoal(&mut self, pose: &Pose, goal: &Pose) -> Pose {
-        self.policy.subgoal(pose, goal)
+        self.policy.subgoal_within(pose, goal, self.max_rotation)
     }
     fn fresh_copy(&self) -> anyhow::Result<Option<Box<dyn SubgoalPolicy + Send>>> {
         Ok(Some(Box::new(Self {
             policy: self.policy.duplicate()?,
+            max_rotation: self.max_rotation,
         })))
     }
 }

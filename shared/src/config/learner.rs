@@ -510,6 +510,33 @@ pub struct HgcilConfig {
     /// one network's seed leaves, which on USB is as large as the 0.4 mm play of the recess the
     /// jig enters (docs/learning.md, "The IL agent").
     pub ensemble: u32,
+    /// Standard deviations of the jitter of the augmented training samples, position (m) and
+    /// rotation (rad): each sample's current pose is moved by them, with the same subgoal, so
+    /// the policy learns to steer back to the path from poses beside it (our addition; on by
+    /// default, `learner skill --no-augment` turns it off). The starts of a task's episodes lie
+    /// further from the six demonstrations' paths than 2 mm: on A4, the starts whose subgoal
+    /// swings in pitch lie 5-10 mm off them across the approach (docs/learning.md, "The IL
+    /// agent").
+    pub augment_std: [f64; 2],
+    /// Jittered copies of every training sample.
+    pub augment_copies: u32,
+    /// Bound on the rotation from the current pose to the subgoal, deg; 0: none beyond the
+    /// largest step of the training data (every skill policy bounds its steps by that). On A4
+    /// the subgoal of the starts that collide swings in pitch by up to that largest step
+    /// (9.6 deg) in free space, while no start that inserts needs more than 4.6 deg
+    /// (docs/learning.md, "The IL agent").
+    pub max_subgoal_rotation_deg: f64,
+}
+
+impl HgcilConfig {
+    /// [`Self::max_subgoal_rotation_deg`] in rad, infinite where it is 0.
+    pub fn max_subgoal_rotation(&self) -> f64 {
+        if self.max_subgoal_rotation_deg > 0.0 {
+            self.max_subgoal_rotation_deg.to_radians()
+        } else {
+            f64::INFINITY
+        }
+    }
 }
 
 /// Reward of eq. 7.
@@ -676,6 +703,9 @@ impl Default for HgcilConfig {
             validation_fraction: 0.1,
             finetune_steps: 100,
             ensemble: 1,
+            augment_std: [0.002, 0.0175],
+            augment_copies: 1,
+            max_subgoal_rotation_deg: 0.0,
         }
     }
 }
@@ -852,6 +882,15 @@ impl Validate for HgcilConfig {
         v.int_range("max_epochs", self.max_epochs.into(), 1, 1_000_000);
         v.range("validation_fraction", self.validation_fraction, 0.0, 0.9);
         v.int_range("ensemble", self.ensemble.into(), 1, 64);
+        v.range("augment_std[0]", self.augment_std[0], 0.0, 0.1);
+        v.range("augment_std[1]", self.augment_std[1], 0.0, 1.0);
+        v.int_range("augment_copies", self.augment_copies.into(), 0, 64);
+        v.range(
+            "max_subgoal_rotation_deg",
+            self.max_subgoal_rotation_deg,
+            0.0,
+            180.0,
+        );
     }
 }
 
