@@ -772,6 +772,41 @@ overrides = { demonstrations = 1, modular = { end_to_end = true } }
         assert!(e.contains("first") && e.contains("checkpoint"), "{e}");
     }
 
+    /// fig7.toml's and table1.toml's A4 ADMP runs are configs/learner-a4.toml's settings, and
+    /// table1.toml's A3, USB and plug runs those of learner-a3.toml, learner-usb.toml and
+    /// learner-plug.toml: the specs that reproduce the tables cannot drift from the configs the
+    /// README trains with.
+    #[test]
+    fn shipped_specs_train_each_task_with_its_config() {
+        let root = shared::workspace_root().join("configs");
+        let base: LearnerConfig = shared::config::load(root.join("learner.toml")).unwrap();
+        for (spec_file, task, config_file) in [
+            ("fig7.toml", "l-a4", "learner-a4.toml"),
+            ("table1.toml", "l-a4", "learner-a4.toml"),
+            ("table1.toml", "l-a3", "learner-a3.toml"),
+            ("table1.toml", "usb", "learner-usb.toml"),
+            ("table1.toml", "plug", "learner-plug.toml"),
+        ] {
+            let spec = Spec::load(&root.join("experiments").join(spec_file)).unwrap();
+            let plan = spec.plan_with(&base, ControllerConfig::default()).unwrap();
+            let run = plan
+                .runs
+                .iter()
+                .find(|r| r.config.task == task && r.config.method == Method::Admp)
+                .unwrap_or_else(|| panic!("{spec_file} has no {task} ADMP run"));
+            let mut expected: LearnerConfig = shared::config::load(root.join(config_file)).unwrap();
+            expected.task = task.to_owned();
+            expected.method = Method::Admp;
+            expected.seed = run.config.seed;
+            expected.total_steps = run.config.total_steps;
+            expected.sac.cuda = run.config.sac.cuda;
+            assert_eq!(
+                run.config, expected,
+                "{spec_file}'s {task} run differs from {config_file}"
+            );
+        }
+    }
+
     #[test]
     fn durations() {
         assert_eq!(parse_duration_s("08:00:00"), Some(28_800));

@@ -100,6 +100,21 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(a3_results).unwrap(),
         stochastic_checks
     );
+    // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg.
+    let bounded = crate::workspace_root().join("docs/results/subgoal-rotation");
+    let mut a3_bounded = stochastic_checks.clone();
+    a3_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
+    assert_eq!(
+        load::<LearnerConfig>(bounded.join("a3-cap5.toml")).unwrap(),
+        a3_bounded
+    );
+    let mut a2_bounded = LearnerConfig::default();
+    a2_bounded.validation.episodes = 80;
+    a2_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
+    assert_eq!(
+        load::<LearnerConfig>(bounded.join("a2-cap5.toml")).unwrap(),
+        a2_bounded
+    );
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
     let mut expected = LearnerConfig::default();
@@ -107,15 +122,19 @@ fn shipped_configs_parse() {
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
     assert_eq!(scale, expected);
-    // learner-a4.toml is learner-scale.toml with the coupling term's reach on x at 10 and 80
-    // validation episodes; a4-cx10.toml, with which its results ran, is the same.
+    // learner-a4.toml is learner-scale.toml with the coupling term's reach on x at 10, 80
+    // validation episodes and the subgoal's rotation bounded to 5 deg; a4-cap5.toml, with which
+    // its results ran, is the same, and a4-cx10.toml is it without the bound.
     let a4 = load::<LearnerConfig>(root.join("learner-a4.toml")).unwrap();
     let mut a4_expected = expected.clone();
     a4_expected.dmp.coupling_scale[0] = 10.0;
     a4_expected.validation.episodes = 80;
-    assert_eq!(a4, a4_expected);
     let a4_results = root.join("../docs/results/a4-val80/a4-cx10.toml");
     assert_eq!(load::<LearnerConfig>(a4_results).unwrap(), a4_expected);
+    a4_expected.hgcil.max_subgoal_rotation_deg = 5.0;
+    assert_eq!(a4, a4_expected);
+    let a4_bounded = root.join("../docs/results/subgoal-rotation/a4-cap5.toml");
+    assert_eq!(load::<LearnerConfig>(a4_bounded).unwrap(), a4_expected);
     // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
     // five skill policies and 80 validation episodes; usb-val80.toml, with which the 80 ran, is
     // the same.
