@@ -545,6 +545,15 @@ fn tiny_admp() -> String {
         + "\n[hgcil]\nhidden = [16, 16]\nmax_epochs = 2\nfinetune_steps = 5\n"
 }
 
+/// Trains a `tiny_admp` run (with `extra` flags) into `<dir>/run` and returns that directory.
+fn train_tiny_admp(dir: &Path, extra: &[&str]) -> std::path::PathBuf {
+    let cfg = dir.join("admp.toml");
+    std::fs::write(&cfg, tiny_admp()).unwrap();
+    let run = dir.join("run");
+    train(&cfg, &run, extra);
+    run
+}
+
 /// The trace's rows that carry an action, as name -> value maps of the given columns.
 fn action_rows(trace: &Path, columns: &[&str]) -> Vec<Vec<f64>> {
     let mut reader = csv::Reader::from_path(trace).unwrap();
@@ -624,10 +633,7 @@ fn the_nominal_controller_sends_the_same_action_at_every_step() {
 #[test]
 fn a_given_dmp_vector_shapes_every_trial() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("admp.toml");
-    std::fs::write(&cfg, tiny_admp()).unwrap();
-    let run = dir.path().join("run");
-    train(&cfg, &run, &[]);
+    let run = train_tiny_admp(dir.path(), &[]);
     let held_back = "-1,0,0,0,0,0,0.8,0,1,0,-0.5,0";
     let zero = ["0"; 12].join(",");
     let subgoals = |name: &str, dmp: &str| {
@@ -682,10 +688,7 @@ fn a_given_dmp_vector_shapes_every_trial() {
 #[test]
 fn eval_loads_the_skill_policies_the_run_trained() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("admp.toml");
-    std::fs::write(&cfg, tiny_admp()).unwrap();
-    let run = dir.path().join("run");
-    train(&cfg, &run, &["--steps", "60"]);
+    let run = train_tiny_admp(dir.path(), &["--steps", "60"]);
     let skill = run.join("skill");
     for file in ["inputs.json", "member-0.json", "member-0.safetensors"] {
         assert!(skill.join(file).is_file(), "{file} missing");
@@ -731,10 +734,7 @@ fn eval_loads_the_skill_policies_the_run_trained() {
 #[test]
 fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("admp.toml");
-    std::fs::write(&cfg, tiny_admp()).unwrap();
-    let run = dir.path().join("run");
-    train(&cfg, &run, &["--steps", "60"]);
+    let run = train_tiny_admp(dir.path(), &["--steps", "60"]);
     let largest_rotation = |name: &str, extra: &[&str]| {
         let (md, trace) = (
             dir.path().join(format!("{name}.md")),

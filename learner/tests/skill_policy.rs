@@ -64,6 +64,23 @@ fn perturbed(p: &Pose, n: usize, seed: u64) -> Vec<Pose> {
         .collect()
 }
 
+/// An HGCIL policy trained for one epoch with `config` on two demonstrations (seed 0).
+fn one_epoch_policy(config: HgcilConfig, augment: bool) -> SkillPolicy {
+    SkillPolicy::train(
+        PolicyKind::Hgcil,
+        &profile(2, 1),
+        &TrainOptions {
+            config: HgcilConfig {
+                max_epochs: 1,
+                ..config
+            },
+            seed: 0,
+            augment,
+        },
+    )
+    .unwrap()
+}
+
 #[test]
 fn triplet_counts_match_the_formula() {
     for (n, ws, wm) in [(100, 20, 5), (30, 40, 10), (2, 3, 1), (41, 40, 10)] {
@@ -77,20 +94,7 @@ fn triplet_counts_match_the_formula() {
         }
     }
     // The dataset a policy trains on is exactly the triplets of its trajectories.
-    let trajs = profile(2, 1);
-    let policy = SkillPolicy::train(
-        PolicyKind::Hgcil,
-        &trajs,
-        &TrainOptions {
-            config: HgcilConfig {
-                max_epochs: 1,
-                ..small_config()
-            },
-            seed: 0,
-            augment: false,
-        },
-    )
-    .unwrap();
+    let policy = one_epoch_policy(small_config(), false);
     // Plus the goal-hold samples, W_s per trajectory.
     assert_eq!(
         policy.meta.train.samples,
@@ -107,26 +111,13 @@ fn triplet_counts_match_the_formula() {
 /// samples are not copied, and with augmentation off there are no copies whatever the count.
 #[test]
 fn augmentation_adds_the_configured_copies_of_the_triplets() {
-    let trajs = profile(2, 1);
     let samples = |augment: bool, copies: u32, std: [f64; 2]| {
-        SkillPolicy::train(
-            PolicyKind::Hgcil,
-            &trajs,
-            &TrainOptions {
-                config: HgcilConfig {
-                    max_epochs: 1,
-                    augment_copies: copies,
-                    augment_std: std,
-                    ..small_config()
-                },
-                seed: 0,
-                augment,
-            },
-        )
-        .unwrap()
-        .meta
-        .train
-        .samples
+        let config = HgcilConfig {
+            augment_copies: copies,
+            augment_std: std,
+            ..small_config()
+        };
+        one_epoch_policy(config, augment).meta.train.samples
     };
     let triplets = 2 * triplet_count(LEN, LEN - 1);
     let hold = 2 * (LEN - 1);
@@ -140,25 +131,14 @@ fn augmentation_adds_the_configured_copies_of_the_triplets() {
 /// which the input normaliser's position scale measures.
 #[test]
 fn augment_std_sets_the_spread_of_the_jittered_poses() {
-    let trajs = profile(2, 1);
     let position_scale = |std_m: f64| {
-        let policy = SkillPolicy::train(
-            PolicyKind::Hgcil,
-            &trajs,
-            &TrainOptions {
-                config: HgcilConfig {
-                    max_epochs: 1,
-                    augment_copies: 3,
-                    augment_std: [std_m, 0.0175],
-                    validation_fraction: 0.0,
-                    ..small_config()
-                },
-                seed: 0,
-                augment: true,
-            },
-        )
-        .unwrap();
-        policy.meta.input.scale[0]
+        let config = HgcilConfig {
+            augment_copies: 3,
+            augment_std: [std_m, 0.0175],
+            validation_fraction: 0.0,
+            ..small_config()
+        };
+        one_epoch_policy(config, true).meta.input.scale[0]
     };
     let (narrow, wide) = (position_scale(0.0), position_scale(0.02));
     assert!(
