@@ -117,12 +117,7 @@ impl SkillEnsemble {
         }
         let n = self.members.len() as f64;
         mean.iter_mut().for_each(|a| *a /= n);
-        let rotation = (mean[3] * mean[3] + mean[4] * mean[4] + mean[5] * mean[5]).sqrt();
-        if rotation > max_rotation {
-            mean[3..]
-                .iter_mut()
-                .for_each(|a| *a *= max_rotation / rotation);
-        }
+        features::shorten_to(&mut mean[3..], max_rotation);
         features::apply(p, &mean)
     }
 }

@@ -28,6 +28,15 @@ pub fn apply(p: &Pose, step: &[f64; 6]) -> Pose {
     p.integrate_twist(step, 1.0)
 }
 
+/// Scales a 3-vector part of a step (its translation or its rotation vector) down to length
+/// `max` if it is longer, keeping its direction.
+pub fn shorten_to(part: &mut [f64], max: f64) {
+    let n = (part[0] * part[0] + part[1] * part[1] + part[2] * part[2]).sqrt();
+    if n > max && n > 0.0 {
+        part.iter_mut().for_each(|v| *v *= max / n);
+    }
+}
+
 /// Per-column mean and per-group scale: the three position columns share one scale and the three
 /// rotation columns another (the RMS deviation over the group), so that a direction in which the
 /// demonstrations barely vary is not blown up into huge normalised inputs when a perturbed pose

@@ -543,10 +543,7 @@ impl SkillPolicy {
 
     fn clamp_step(&self, step: &mut [f64; 6]) {
         for (part, &max) in step.chunks_mut(3).zip(&self.meta.max_step) {
-            let n = (part[0] * part[0] + part[1] * part[1] + part[2] * part[2]).sqrt();
-            if n > max && n > 0.0 {
-                part.iter_mut().for_each(|v| *v *= max / n);
-            }
+            features::shorten_to(part, max);
         }
     }
 
