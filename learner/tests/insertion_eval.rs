@@ -729,8 +729,10 @@ fn eval_loads_the_skill_policies_the_run_trained() {
 }
 
 /// `--max-subgoal-rotation-deg` bounds the rotation from the pose to the subgoal with the run's
-/// own skill policies: the trace's subgoals turn by less than without it, the table names the
-/// bound and the one the run trained with, and an out-of-range bound is refused.
+/// own skill policies: the trace's subgoals turn by less than without it (`0`), the table names
+/// the bound (by default the run's, 5 deg) and, where they differ, the one the run trained
+/// with, a run from before the bound existed is evaluated without one, and an out-of-range
+/// bound is refused.
 #[test]
 fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
     let dir = tempfile::tempdir().unwrap();
@@ -749,11 +751,19 @@ fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
             .fold(0.0, f64::max);
         (std::fs::read_to_string(md).unwrap(), largest)
     };
-    let (free_md, free) = largest_rotation("free", &[]);
-    assert!(!free_md.contains("subgoal rotation bound"), "{free_md}");
+    let (default_md, _) = largest_rotation("default", &[]);
+    assert!(
+        default_md.contains("; subgoal rotation bound: 5 deg."),
+        "{default_md}"
+    );
+    let (free_md, free) = largest_rotation("free", &["--max-subgoal-rotation-deg", "0"]);
+    assert!(
+        free_md.contains("; subgoal rotation bound: none (trained with 5 deg)."),
+        "{free_md}"
+    );
     let (bounded_md, bounded) = largest_rotation("bounded", &["--max-subgoal-rotation-deg", "0.2"]);
     assert!(
-        bounded_md.contains("; subgoal rotation bound: 0.2 deg (trained with none)."),
+        bounded_md.contains("; subgoal rotation bound: 0.2 deg (trained with 5 deg)."),
         "{bounded_md}"
     );
     assert!(
@@ -761,6 +771,18 @@ fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
         "the tiny policy's subgoals turn by {free} deg at most"
     );
     assert!(bounded < free, "bounded {bounded} deg, free {free} deg");
+    // A run whose config.toml predates the key trained without a bound, and is evaluated so.
+    let config = run.join("config.toml");
+    let legacy: String = std::fs::read_to_string(&config)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&config, legacy).unwrap();
+    let (legacy_md, legacy_largest) = largest_rotation("legacy", &[]);
+    assert!(!legacy_md.contains("subgoal rotation bound"), "{legacy_md}");
+    assert_eq!(legacy_largest, free);
     let err = learner_fails(&[
         "eval",
         "--run",

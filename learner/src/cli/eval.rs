@@ -6,7 +6,7 @@ use crate::insertion::run::{write_atomic, write_csv};
 use crate::insertion::trace::TRACE_HEADER;
 use crate::sac::train::{default_threads, tune_allocator};
 use clap::Args;
-use shared::config::{EvalPolicy, LearnerConfig};
+use shared::config::EvalPolicy;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -101,7 +101,7 @@ fn parse_policy(s: &str) -> Result<EvalPolicy, String> {
 
 /// The policy the validation checks of the run in `run` ran: the one its `best/` was chosen by.
 fn validation_policy(run: &std::path::Path) -> anyhow::Result<EvalPolicy> {
-    let cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
+    let cfg = shared::config::load_run_config(run.join("config.toml"))?;
     Ok(cfg.validation.checked_policy())
 }
 

@@ -83,9 +83,25 @@ where
     }
 }
 
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let started = Instant::now();
-    let mut cfg: LearnerConfig = load_or_default(args.config.as_deref(), "configs/learner.toml")?;
+    // Resuming from the run's own config.toml (as `learner serve` does) reads it as a run's
+    // config: a key it lacks keeps the behaviour the run trained with.
+    let own_config = match (&args.config, &args.out) {
+        (Some(config), Some(out)) if args.resume => same_file(config, &out.join("config.toml")),
+        _ => false,
+    };
+    let mut cfg: LearnerConfig = match &args.config {
+        Some(config) if own_config => shared::config::load_run_config(config)?,
+        _ => load_or_default(args.config.as_deref(), "configs/learner.toml")?,
+    };
     let controller_cfg: ControllerConfig =
         load_or_default(args.controller_config.as_deref(), "configs/controller.toml")?;
     if let Some(t) = &args.task {

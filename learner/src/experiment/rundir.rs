@@ -76,7 +76,7 @@ pub fn inspect(dir: &Path, run: &PlannedRun) -> RunState {
         dir.join("config.toml")
     };
     if config_path.exists() {
-        match shared::config::load::<LearnerConfig>(&config_path) {
+        match shared::config::load_run_config(&config_path) {
             Ok(cfg) if comparable(&cfg) != comparable(&run.config) => {
                 return RunState::Conflict(format!(
                     "{} holds a run with a different config than the spec plans for `{}`; \
@@ -325,7 +325,8 @@ mod tests {
 
     /// A run made by `learner train --config` (as the README's commands do) is recognised as
     /// the plan's run, although its `config.toml` holds the SAC settings that `[exploration]`
-    /// filled in, and a run with another setting is still a conflict.
+    /// filled in, and a run with another setting, or from before a default changed, is still a
+    /// conflict.
     #[test]
     fn a_run_trained_directly_matches_its_plan_by_the_resolved_config() {
         let shipped = shared::workspace_root().join("configs/learner.toml");
@@ -360,6 +361,17 @@ mod tests {
             inspect(dir.path(), &run),
             RunState::Finished { steps: 55_000 }
         );
+
+        // A run from before the bound on the subgoal's rotation (no such key in its
+        // config.toml) trained without one: not the plan's run, whose default bound is 5 deg.
+        let legacy: String = toml::to_string(&trained)
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(dir.path().join("config.toml"), legacy).unwrap();
+        assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
 
         let mut other = trained.clone();
         other.modular.kappa += 7;

@@ -240,7 +240,7 @@ mod tests {
 
         // The bound on the subgoal's rotation is not an input of the training.
         let mut bounded = opts(3);
-        bounded.config.max_subgoal_rotation_deg = 5.0;
+        bounded.config.max_subgoal_rotation_deg = 3.0;
         let (_, source) = train_or_load(kind, &profile(), &bounded, 2, &cache).unwrap();
         assert_eq!(source, SkillSource::Loaded);
         let mut jittered = opts(3);

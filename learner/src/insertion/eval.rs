@@ -29,7 +29,7 @@ use crate::env::Environment;
 use crate::sac::rng::Stream;
 use crate::sac::{Sac, Trainer, checkpoint, streams};
 use anyhow::Context;
-use shared::config::{ControllerConfig, EvalPolicy, LearnerConfig, StartDistribution};
+use shared::config::{ControllerConfig, EvalPolicy, StartDistribution};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -468,7 +468,7 @@ pub fn evaluate_run(
     trace: Option<&mut Vec<TraceRow>>,
 ) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
-    let mut cfg: LearnerConfig = shared::config::load(run.join("config.toml"))?;
+    let mut cfg = shared::config::load_run_config(run.join("config.toml"))?;
     let trained_max_subgoal_rotation_deg = cfg.hgcil.max_subgoal_rotation_deg;
     if let Some(deg) = actor.max_subgoal_rotation_deg {
         anyhow::ensure!(

@@ -520,11 +520,12 @@ pub struct HgcilConfig {
     pub augment_std: [f64; 2],
     /// Jittered copies of every training sample.
     pub augment_copies: u32,
-    /// Bound on the rotation from the current pose to the subgoal, deg; 0: none beyond the
-    /// largest step of the training data (every skill policy bounds its steps by that). On A4
-    /// the subgoal of the starts that collide swings in pitch by up to that largest step
-    /// (9.6 deg) in free space, while no start that inserts needs more than 4.6 deg
-    /// (docs/learning.md, "The IL agent").
+    /// Bound on the rotation from the current pose to the subgoal, deg (our addition; 5 by
+    /// default); 0: none beyond the largest step of the training data (every skill policy
+    /// bounds its steps by that, 9.6 deg for A1's demonstrations). On A4 the subgoal of the
+    /// starts that collide swings in pitch by up to that largest step in free space, while no
+    /// start that inserts needs more than 4.6 deg; trained with 5, A2's collisions fall from
+    /// 61 to 43 % (docs/learning.md, "The IL agent").
     pub max_subgoal_rotation_deg: f64,
 }
 
@@ -705,7 +706,7 @@ impl Default for HgcilConfig {
             ensemble: 1,
             augment_std: [0.002, 0.0175],
             augment_copies: 1,
-            max_subgoal_rotation_deg: 0.0,
+            max_subgoal_rotation_deg: 5.0,
         }
     }
 }

@@ -153,6 +153,34 @@ pub fn load<T: DeserializeOwned + Validate>(path: impl AsRef<Path>) -> Result<T,
     parse(&text, path)
 }
 
+/// Reads the resolved `config.toml` that `learner train` writes into a run directory. Train
+/// writes every key there, so a key the file lacks is newer than the run, which trained with
+/// that key's behaviour from before it existed, not with today's default. The one key whose
+/// default changed since: `hgcil.max_subgoal_rotation_deg` (5 deg since 2026-12-22) is 0, no
+/// bound, for a run whose config.toml does not name it.
+pub fn load_run_config(path: impl AsRef<Path>) -> Result<LearnerConfig, ConfigError> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+        file: path.to_owned(),
+        location: None,
+        field: None,
+        message: format!("cannot read config file: {e}"),
+    })?;
+    let mut cfg: LearnerConfig = parse(&text, path)?;
+    if !names_key(&text, "hgcil", "max_subgoal_rotation_deg") {
+        cfg.hgcil.max_subgoal_rotation_deg = 0.0;
+    }
+    Ok(cfg)
+}
+
+/// Whether TOML text (already parsed once without error) sets `key` in table `table`.
+fn names_key(text: &str, table: &str, key: &str) -> bool {
+    toml::from_str::<toml::Table>(text)
+        .ok()
+        .and_then(|t| t.get(table)?.get(key).cloned())
+        .is_some()
+}
+
 /// Parses and validates config text; `file` names it in errors.
 pub fn parse<T: DeserializeOwned + Validate>(
     text: &str,

@@ -88,8 +88,14 @@ fn shipped_configs_parse() {
     // learner.toml documents the built-in defaults: it must not drift from them.
     let learner = load::<LearnerConfig>(root.join("learner.toml")).unwrap();
     assert_eq!(learner, LearnerConfig::default());
+    // The results' configs from before the 5 deg bound on the subgoal's rotation was the
+    // default name no bound.
+    let unbounded = |mut c: LearnerConfig| {
+        c.hgcil.max_subgoal_rotation_deg = 0.0;
+        c
+    };
     // learner-a3.toml is the defaults with 80 stochastic validation episodes; a3-stoch80.toml,
-    // with which its results ran, is the same.
+    // with which its results ran, is the same without the bound.
     let a3 = load::<LearnerConfig>(root.join("learner-a3.toml")).unwrap();
     let mut stochastic_checks = LearnerConfig::default();
     stochastic_checks.validation.episodes = 80;
@@ -98,9 +104,9 @@ fn shipped_configs_parse() {
     let a3_results = root.join("../docs/results/a3-val80/a3-stoch80.toml");
     assert_eq!(
         load::<LearnerConfig>(a3_results).unwrap(),
-        stochastic_checks
+        unbounded(stochastic_checks.clone())
     );
-    // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg.
+    // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg, before it was the default.
     let bounded = crate::workspace_root().join("docs/results/subgoal-rotation");
     let mut a3_bounded = stochastic_checks.clone();
     a3_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
@@ -115,9 +121,10 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(bounded.join("a2-cap5.toml")).unwrap(),
         a2_bounded
     );
-    // learner-scale.toml (A4) differs from the defaults in exactly what it documents.
+    // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
+    // no bound on the subgoal's rotation, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
-    let mut expected = LearnerConfig::default();
+    let mut expected = unbounded(LearnerConfig::default());
     expected.dmp.omega_mode = OmegaMode::Scale;
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
@@ -135,6 +142,11 @@ fn shipped_configs_parse() {
     assert_eq!(a4, a4_expected);
     let a4_bounded = root.join("../docs/results/subgoal-rotation/a4-cap5.toml");
     assert_eq!(load::<LearnerConfig>(a4_bounded).unwrap(), a4_expected);
+    // a4-search.toml is learner-a4.toml with DMP search after a release.
+    let mut a4_search = a4_expected.clone();
+    a4_search.exploration.dmp_search = 0.5;
+    let a4_search_file = root.join("../docs/results/subgoal-rotation/a4-search.toml");
+    assert_eq!(load::<LearnerConfig>(a4_search_file).unwrap(), a4_search);
     // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
     // five skill policies and 80 validation episodes; usb-val80.toml, with which the 80 ran, is
     // the same.
@@ -168,6 +180,40 @@ fn shipped_configs_parse() {
     let one_state = load::<LearnerConfig>(results.join("plug-one-state.toml")).unwrap();
     expected.modular.pitch_bins = 1;
     assert_eq!(one_state, expected);
+}
+
+/// A run's config.toml without `hgcil.max_subgoal_rotation_deg` predates the key: the run
+/// trained without a bound, whatever today's default, while a user's config without it takes
+/// the default.
+#[test]
+fn a_run_config_without_the_rotation_bound_trained_without_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let legacy = dir.path().join("legacy.toml");
+    std::fs::write(&legacy, "task = \"l-a4\"\n[hgcil]\nensemble = 5\n").unwrap();
+    assert_eq!(
+        load::<LearnerConfig>(&legacy)
+            .unwrap()
+            .hgcil
+            .max_subgoal_rotation_deg,
+        5.0
+    );
+    let run = load_run_config(&legacy).unwrap();
+    assert_eq!(run.hgcil.max_subgoal_rotation_deg, 0.0);
+    assert_eq!((run.task.as_str(), run.hgcil.ensemble), ("l-a4", 5));
+    // What `learner train` writes names the key, so a run keeps its bound.
+    let written = dir.path().join("config.toml");
+    let mut bounded = LearnerConfig::default();
+    bounded.hgcil.max_subgoal_rotation_deg = 3.0;
+    std::fs::write(&written, toml::to_string(&bounded).unwrap()).unwrap();
+    assert_eq!(load_run_config(&written).unwrap(), bounded);
+    std::fs::write(
+        &written,
+        toml::to_string(&LearnerConfig::default()).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(load_run_config(&written).unwrap(), LearnerConfig::default());
+    let e = load_run_config(dir.path().join("missing.toml")).unwrap_err();
+    assert!(e.to_string().contains("missing.toml"), "{e}");
 }
 
 #[test]
