@@ -144,13 +144,17 @@ impl Validator {
 /// Reads, parses and validates a config file.
 pub fn load<T: DeserializeOwned + Validate>(path: impl AsRef<Path>) -> Result<T, ConfigError> {
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+    let text = read_config_text(path)?;
+    parse(&text, path)
+}
+
+fn read_config_text(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|e| ConfigError {
         file: path.to_owned(),
         location: None,
         field: None,
         message: format!("cannot read config file: {e}"),
-    })?;
-    parse(&text, path)
+    })
 }
 
 /// Reads the resolved `config.toml` that `learner train` writes into a run directory. Train
@@ -160,12 +164,7 @@ pub fn load<T: DeserializeOwned + Validate>(path: impl AsRef<Path>) -> Result<T,
 /// bound, for a run whose config.toml does not name it.
 pub fn load_run_config(path: impl AsRef<Path>) -> Result<LearnerConfig, ConfigError> {
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-        file: path.to_owned(),
-        location: None,
-        field: None,
-        message: format!("cannot read config file: {e}"),
-    })?;
+    let text = read_config_text(path)?;
     let mut cfg: LearnerConfig = parse(&text, path)?;
     if !names_key(&text, "hgcil", "max_subgoal_rotation_deg") {
         cfg.hgcil.max_subgoal_rotation_deg = 0.0;
@@ -176,9 +175,7 @@ pub fn load_run_config(path: impl AsRef<Path>) -> Result<LearnerConfig, ConfigEr
 /// Whether TOML text (already parsed once without error) sets `key` in table `table`.
 fn names_key(text: &str, table: &str, key: &str) -> bool {
     toml::from_str::<toml::Table>(text)
-        .ok()
-        .and_then(|t| t.get(table)?.get(key).cloned())
-        .is_some()
+        .is_ok_and(|t| t.get(table).and_then(|h| h.get(key)).is_some())
 }
 
 /// Parses and validates config text; `file` names it in errors.
