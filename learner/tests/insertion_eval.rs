@@ -116,6 +116,42 @@ fn group_rows(md: &str) -> Vec<(f64, Option<f64>, u32)> {
         .collect()
 }
 
+/// `learner train --resume --config <run>/config.toml` (how `learner serve` resumes) reads the
+/// run's own config as a run's: one from before the bound on the subgoal's rotation existed
+/// goes on without a bound, while a new run takes the default 5 deg.
+#[test]
+fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("learner.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = dir.path().join("run");
+    train(&cfg, &run, &["--steps", "60"]);
+    let config = run.join("config.toml");
+    let bound_line = |text: &str| {
+        text.lines()
+            .find(|l| l.starts_with("max_subgoal_rotation_deg"))
+            .map(str::to_owned)
+    };
+    let written = std::fs::read_to_string(&config).unwrap();
+    assert_eq!(
+        bound_line(&written).as_deref(),
+        Some("max_subgoal_rotation_deg = 5.0")
+    );
+    let legacy: String = written
+        .lines()
+        .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&config, legacy).unwrap();
+    train(&config, &run, &["--resume", "--steps", "90"]);
+    let resumed = std::fs::read_to_string(&config).unwrap();
+    assert_eq!(
+        bound_line(&resumed).as_deref(),
+        Some("max_subgoal_rotation_deg = 0.0"),
+        "{resumed}"
+    );
+}
+
 #[test]
 fn tiny_run_trains_resumes_and_evaluates_four_groups() {
     let dir = tempfile::tempdir().unwrap();
