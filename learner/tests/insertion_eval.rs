@@ -116,6 +116,18 @@ fn group_rows(md: &str) -> Vec<(f64, Option<f64>, u32)> {
         .collect()
 }
 
+/// Removes `max_subgoal_rotation_deg` from a run's config.toml, as one written before the key
+/// existed.
+fn drop_rotation_bound(config: &Path) {
+    let legacy: String = std::fs::read_to_string(config)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(config, legacy).unwrap();
+}
+
 /// `learner train --resume --config <run>/config.toml` (how `learner serve` resumes) reads the
 /// run's own config as a run's: one from before the bound on the subgoal's rotation existed
 /// goes on without a bound, while a new run takes the default 5 deg.
@@ -137,12 +149,7 @@ fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
         bound_line(&written).as_deref(),
         Some("max_subgoal_rotation_deg = 5.0")
     );
-    let legacy: String = written
-        .lines()
-        .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    std::fs::write(&config, legacy).unwrap();
+    drop_rotation_bound(&config);
     train(&config, &run, &["--resume", "--steps", "90"]);
     let resumed = std::fs::read_to_string(&config).unwrap();
     assert_eq!(
@@ -808,14 +815,7 @@ fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
     );
     assert!(bounded < free, "bounded {bounded} deg, free {free} deg");
     // A run whose config.toml predates the key trained without a bound, and is evaluated so.
-    let config = run.join("config.toml");
-    let legacy: String = std::fs::read_to_string(&config)
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    std::fs::write(&config, legacy).unwrap();
+    drop_rotation_bound(&run.join("config.toml"));
     let (legacy_md, legacy_largest) = largest_rotation("legacy", &[]);
     assert!(!legacy_md.contains("subgoal rotation bound"), "{legacy_md}");
     assert_eq!(legacy_largest, free);
