@@ -106,17 +106,15 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(a3_results).unwrap(),
         unbounded(stochastic_checks.clone())
     );
-    // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg, before it was the default.
+    // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg, made before it was the
+    // default: a3-cap5.toml is learner-a3.toml now, a2-cap5.toml the defaults with 80 checks.
     let bounded = crate::workspace_root().join("docs/results/subgoal-rotation");
-    let mut a3_bounded = stochastic_checks.clone();
-    a3_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
     assert_eq!(
         load::<LearnerConfig>(bounded.join("a3-cap5.toml")).unwrap(),
-        a3_bounded
+        stochastic_checks
     );
     let mut a2_bounded = LearnerConfig::default();
     a2_bounded.validation.episodes = 80;
-    a2_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
     assert_eq!(
         load::<LearnerConfig>(bounded.join("a2-cap5.toml")).unwrap(),
         a2_bounded
