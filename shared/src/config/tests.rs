@@ -146,17 +146,24 @@ fn shipped_configs_parse() {
     let a4_search_file = root.join("../docs/results/subgoal-rotation/a4-search.toml");
     assert_eq!(load::<LearnerConfig>(a4_search_file).unwrap(), a4_search);
     // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
-    // five skill policies and 80 validation episodes; usb-val80.toml, with which the 80 ran, is
-    // the same.
+    // five skill policies, 80 validation episodes and the default bound on the subgoal's
+    // rotation (5 deg); usb-cap5.toml, with which its results ran, is the same, and usb-val80.toml is
+    // it without the bound.
     let usb = load::<LearnerConfig>(root.join("learner-usb.toml")).unwrap();
     expected.dmp.coupling_scale[0] = 10.0;
     expected.modular.kappa = 20;
     expected.hgcil.ensemble = 5;
     expected.validation.episodes = 80;
-    assert_eq!(usb, expected);
     let results = root.join("../docs/results/usb-plug");
     let usb_val80 = load::<LearnerConfig>(results.join("usb-val80.toml")).unwrap();
     assert_eq!(usb_val80, expected);
+    let mut usb_expected = expected.clone();
+    usb_expected.hgcil.max_subgoal_rotation_deg = 5.0;
+    assert_eq!(usb, usb_expected);
+    assert_eq!(
+        load::<LearnerConfig>(bounded.join("usb-cap5.toml")).unwrap(),
+        usb_expected
+    );
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
     // kappa 10, two pitch bins and mean proposals after a release; plug-mean.toml, with which its
     // results ran, is the same but for its 20 validation episodes.
@@ -166,6 +173,13 @@ fn shipped_configs_parse() {
     expected.modular.pitch_bins = 2;
     expected.modular.mean_proposals = 0.5;
     assert_eq!(plug, expected);
+    // plug-cap5.toml is learner-plug.toml with the bound.
+    let mut plug_bounded = expected.clone();
+    plug_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
+    assert_eq!(
+        load::<LearnerConfig>(bounded.join("plug-cap5.toml")).unwrap(),
+        plug_bounded
+    );
     // plug-mean.toml, plug-bins-share.toml and plug-one-state.toml ran with 20.
     expected.validation.episodes = 20;
     let mean = load::<LearnerConfig>(results.join("plug-mean.toml")).unwrap();
