@@ -90,8 +90,8 @@ fn shipped_configs_parse() {
     assert_eq!(learner, LearnerConfig::default());
     // The results' configs from before the 5 deg bound on the subgoal's rotation was the
     // default name no bound.
-    let unbounded = |mut c: LearnerConfig| {
-        c.hgcil.max_subgoal_rotation_deg = 0.0;
+    let with_rotation_bound = |mut c: LearnerConfig, deg: f64| {
+        c.hgcil.max_subgoal_rotation_deg = deg;
         c
     };
     // learner-a3.toml is the defaults with 80 stochastic validation episodes; a3-stoch80.toml,
@@ -104,7 +104,7 @@ fn shipped_configs_parse() {
     let a3_results = root.join("../docs/results/a3-val80/a3-stoch80.toml");
     assert_eq!(
         load::<LearnerConfig>(a3_results).unwrap(),
-        unbounded(stochastic_checks.clone())
+        with_rotation_bound(stochastic_checks.clone(), 0.0)
     );
     // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg, made before it was the
     // default: a3-cap5.toml is learner-a3.toml now, a2-cap5.toml the defaults with 80 checks.
@@ -122,7 +122,7 @@ fn shipped_configs_parse() {
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
     // no bound on the subgoal's rotation, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
-    let mut expected = unbounded(LearnerConfig::default());
+    let mut expected = with_rotation_bound(LearnerConfig::default(), 0.0);
     expected.dmp.omega_mode = OmegaMode::Scale;
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
@@ -147,8 +147,8 @@ fn shipped_configs_parse() {
     assert_eq!(load::<LearnerConfig>(a4_search_file).unwrap(), a4_search);
     // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
     // five skill policies, 80 validation episodes and the default bound on the subgoal's
-    // rotation (5 deg); usb-cap5.toml, with which its results ran, is the same, and usb-val80.toml is
-    // it without the bound.
+    // rotation (5 deg); usb-cap5.toml, with which its results ran, is the same, and
+    // usb-val80.toml is it without the bound.
     let usb = load::<LearnerConfig>(root.join("learner-usb.toml")).unwrap();
     expected.dmp.coupling_scale[0] = 10.0;
     expected.modular.kappa = 20;
@@ -157,8 +157,7 @@ fn shipped_configs_parse() {
     let results = root.join("../docs/results/usb-plug");
     let usb_val80 = load::<LearnerConfig>(results.join("usb-val80.toml")).unwrap();
     assert_eq!(usb_val80, expected);
-    let mut usb_expected = expected.clone();
-    usb_expected.hgcil.max_subgoal_rotation_deg = 5.0;
+    let usb_expected = with_rotation_bound(expected.clone(), 5.0);
     assert_eq!(usb, usb_expected);
     assert_eq!(
         load::<LearnerConfig>(bounded.join("usb-cap5.toml")).unwrap(),
@@ -174,11 +173,9 @@ fn shipped_configs_parse() {
     expected.modular.mean_proposals = 0.5;
     assert_eq!(plug, expected);
     // plug-cap5.toml is learner-plug.toml with the bound.
-    let mut plug_bounded = expected.clone();
-    plug_bounded.hgcil.max_subgoal_rotation_deg = 5.0;
     assert_eq!(
         load::<LearnerConfig>(bounded.join("plug-cap5.toml")).unwrap(),
-        plug_bounded
+        with_rotation_bound(expected.clone(), 5.0)
     );
     // plug-mean.toml, plug-bins-share.toml and plug-one-state.toml ran with 20.
     expected.validation.episodes = 20;
