@@ -2,7 +2,7 @@
 
 use learner::env::Environment;
 use learner::insertion::env::{EpisodeEnd, FROZEN_FLAG_INDEX, LocalInsertionEnv, OBSERVATION_DIM};
-use learner::insertion::modular::{DMP_PARAMS, ModularLearning};
+use learner::insertion::modular::{DMP_PARAMS, ELITE_SIZE, ModularLearning};
 use learner::insertion::subgoal::{ExpertPlan, GoalAsSubgoal, SubgoalPolicy};
 use shared::Pose;
 use shared::config::{ControllerConfig, ModularConfig, RewardConfig};
@@ -219,6 +219,7 @@ fn restore_keeps_the_configured_kappa() {
             pitch_bins: 1,
             share_vectors: true,
             mean_proposals: 0.0,
+            ..ModularConfig::default()
         });
         m.end_episode(true, &params);
         m.end_episode(false, &params);
@@ -232,6 +233,7 @@ fn restore_keeps_the_configured_kappa() {
         pitch_bins: 1,
         share_vectors: true,
         mean_proposals: 0.0,
+        ..ModularConfig::default()
     }));
     env.restore(&snap).unwrap();
     assert_eq!(env.modular(), &driven(5));
@@ -437,6 +439,95 @@ fn the_environment_asks_for_mean_proposals_only_at_a_released_first_step() {
     let action = vec![0.0f32; env.action_spec().dim()];
     env.step(&action, &mut obs).unwrap();
     assert_eq!(env.gated_mean_chance(), 0.0, "later steps read no proposal");
+}
+
+/// `elite_proposals` through the real environment: every training episode books its closest
+/// approach to the goal against the vector it ran with, and once `ELITE_SIZE` vectors are known
+/// the environment offers them at the first step of a free episode and nowhere else.
+#[test]
+fn the_environment_books_each_vectors_approach_and_offers_the_elites_at_a_free_first_step() {
+    let config = ModularConfig {
+        kappa: 1,
+        elite_proposals: 0.4,
+        elite_std: 0.1,
+        ..ModularConfig::default()
+    };
+    let mut env = env_with_modular(
+        "l-a2",
+        ModularLearning::new(&config),
+        Box::new(GoalWithDmpParams),
+        3,
+    );
+    let mut obs = vec![0.0f32; OBSERVATION_DIM];
+    let dim = env.action_spec().dim();
+    // The closest approaches seen from outside, per vector the episodes ran with (a success
+    // freezes its vector, so the next episode runs it again whatever the action says).
+    let mut seen: Vec<(f32, Vec<f64>)> = Vec::new();
+    for episode in 0..20 {
+        if env.modular().elites().len() == ELITE_SIZE {
+            break;
+        }
+        env.reset(None, &mut obs).unwrap();
+        assert!(
+            env.gated_elites().is_none(),
+            "episode {episode}: too few known"
+        );
+        let mut action = stiff_position_action(dim);
+        action[14..].fill(episode as f32 / 20.0 - 0.3);
+        let mut closest = f64::INFINITY;
+        let mut used = None;
+        loop {
+            let t = env.step(&action, &mut obs).unwrap();
+            used.get_or_insert(obs[FROZEN_FLAG_INDEX - DMP_PARAMS]);
+            closest = closest.min(env.sim().sensors().pose.distance(&env.sim().target_pose()));
+            if t.terminated || t.truncated {
+                break;
+            }
+        }
+        let used = used.unwrap();
+        match seen.iter_mut().find(|(v, _)| *v == used) {
+            Some((_, c)) => c.push(closest),
+            None => seen.push((used, vec![closest])),
+        }
+    }
+    let elites = env.modular().elites();
+    assert_eq!(elites.len(), ELITE_SIZE, "{seen:?}");
+    for w in elites.windows(2) {
+        assert!(w[0].mean_closest_m <= w[1].mean_closest_m, "best first");
+    }
+    for e in elites {
+        let (_, closests) = seen
+            .iter()
+            .find(|(v, _)| *v == e.params[0] as f32)
+            .unwrap_or_else(|| panic!("{e:?} was never run"));
+        let mean = closests.iter().sum::<f64>() / closests.len() as f64;
+        assert_eq!(e.episodes as usize, closests.len());
+        assert!(
+            (e.mean_closest_m - mean).abs() < 2e-3,
+            "{e:?} against {mean}"
+        );
+    }
+    if env.modular().is_frozen() {
+        env.reset(None, &mut obs).unwrap();
+        assert!(
+            env.gated_elites().is_none(),
+            "frozen: the proposal is not read"
+        );
+        return;
+    }
+    env.reset(None, &mut obs).unwrap();
+    let offered = env
+        .gated_elites()
+        .expect("a free first step with five known");
+    assert_eq!(offered.chance, 0.4);
+    assert_eq!(offered.std, 0.1);
+    assert_eq!(offered.vectors.len(), ELITE_SIZE);
+    let action = vec![0.0f32; dim];
+    env.step(&action, &mut obs).unwrap();
+    assert!(env.gated_elites().is_none(), "later steps read no proposal");
+    env.set_evaluation(true);
+    env.reset(None, &mut obs).unwrap();
+    assert!(env.gated_elites().is_none(), "evaluation proposes nothing");
 }
 
 /// `[starts] focus` through the real environment: with the steep groups' recent training

@@ -81,6 +81,18 @@ pub struct ActionGate {
     pub dims: std::ops::Range<usize>,
 }
 
+/// Candidates an environment offers for its gated dimensions (see
+/// [`Environment::gated_elites`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GatedElites<'a> {
+    /// The chance that this step's gated dimensions take a perturbed candidate.
+    pub chance: f64,
+    /// Standard deviation of the Gaussian perturbation, before the tanh squash.
+    pub std: f64,
+    /// The candidates, in action units and the gated dimensions' order.
+    pub vectors: Vec<&'a [f64]>,
+}
+
 /// A reinforcement-learning environment with continuous boxes for observation and action.
 pub trait Environment {
     /// A short name, part of the checkpoint's configuration hash.
@@ -102,6 +114,12 @@ pub trait Environment {
     /// action (tanh of its mean) instead of a sample; 0 (the default): a sample.
     fn gated_mean_chance(&self) -> f64 {
         0.0
+    }
+    /// Candidates for this step's gated dimensions from the environment's own search, one of
+    /// which, perturbed, replaces the policy's sample with the given chance; `None` (the
+    /// default): none.
+    fn gated_elites(&self) -> Option<GatedElites<'_>> {
+        None
     }
     /// True if the observation tells the agent how much of the episode is left, so the time
     /// limit is a real terminal state of the MDP the agent sees and the TD target must not

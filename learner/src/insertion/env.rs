@@ -132,6 +132,8 @@ pub(crate) struct InsertionCore {
     pub(crate) running: bool,
     total_reward: f64,
     peak_force: f64,
+    /// The episode's closest distance to the goal so far, m.
+    closest_m: f64,
     last_terms: Option<RewardTerms>,
     last_summary: Option<EpisodeSummary>,
     last_obs: Observation,
@@ -187,6 +189,7 @@ impl InsertionCore {
             running: false,
             total_reward: 0.0,
             peak_force: 0.0,
+            closest_m: f64::INFINITY,
             last_terms: None,
             last_summary: None,
             last_obs: Observation::zeroed(),
@@ -251,6 +254,7 @@ impl InsertionCore {
         self.step = 0;
         self.total_reward = 0.0;
         self.peak_force = 0.0;
+        self.closest_m = f64::INFINITY;
         self.running = true;
         self.last_summary = None;
         let [lo, hi] = self.bin_pitch_range_deg;
@@ -320,6 +324,7 @@ impl InsertionCore {
         self.peak_force = self
             .peak_force
             .max(o.wrench_peak[..3].iter().cloned().fold(0.0, f64::max));
+        self.closest_m = self.closest_m.min(pose.distance(&self.goal));
         let outcome = if over_limit || supervisor_fault != FaultCode::None {
             Outcome::Collision
         } else if seated && self.within_tolerance(&pose) {
@@ -349,6 +354,10 @@ impl InsertionCore {
         if let Some(end) = end {
             self.running = false;
             if !self.evaluation {
+                if self.subgoals.uses_dmp_params() {
+                    self.modular
+                        .record_approach(&self.dmp_params, self.closest_m);
+                }
                 self.modular
                     .end_episode(end == EpisodeEnd::Success, &self.dmp_params);
                 if let Some(focus) = &mut self.start_focus {
@@ -427,6 +436,24 @@ impl InsertionCore {
         }
     }
 
+    /// At a first step whose proposal Algorithm 1 reads, the vectors that came closest to the
+    /// goal so far, for `elite_proposals`.
+    pub(crate) fn gated_elites(&self) -> Option<crate::env::GatedElites<'_>> {
+        let chance = self.modular.elite_chance();
+        (chance > 0.0 && self.reads_dmp_params() && !self.evaluation).then(|| {
+            crate::env::GatedElites {
+                chance,
+                std: self.modular.elite_std(),
+                vectors: self
+                    .modular
+                    .elites()
+                    .iter()
+                    .map(|e| &e.params[..])
+                    .collect(),
+            }
+        })
+    }
+
     /// The gate of the DMP dimensions, for methods that have them.
     pub(crate) fn action_gate(&self) -> Option<crate::env::ActionGate> {
         self.subgoals
@@ -483,6 +510,8 @@ impl InsertionCore {
             "pitch_bins",
             "share_vectors",
             "mean_proposals",
+            "elite_proposals",
+            "elite_std",
         ] {
             if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
                 m.insert(setting.to_owned(), v.clone());
@@ -641,6 +670,10 @@ impl Environment for LocalInsertionEnv {
         self.core.gated_mean_chance()
     }
 
+    fn gated_elites(&self) -> Option<crate::env::GatedElites<'_>> {
+        self.core.gated_elites()
+    }
+
     /// The observation carries the episode's progress (`PROGRESS_INDEX`).
     fn time_limit_is_terminal(&self) -> bool {
         true
@@ -797,6 +830,9 @@ impl Environment for InsertionEnv {
     }
     fn gated_mean_chance(&self) -> f64 {
         both!(self, e => e.gated_mean_chance())
+    }
+    fn gated_elites(&self) -> Option<crate::env::GatedElites<'_>> {
+        both!(self, e => e.gated_elites())
     }
     fn time_limit_is_terminal(&self) -> bool {
         both!(self, e => e.time_limit_is_terminal())

@@ -438,6 +438,10 @@ impl Environment for IpcInsertionEnv {
         self.core.gated_mean_chance()
     }
 
+    fn gated_elites(&self) -> Option<crate::env::GatedElites<'_>> {
+        self.core.gated_elites()
+    }
+
     /// The observation carries the episode's progress (`super::env::PROGRESS_INDEX`).
     fn time_limit_is_terminal(&self) -> bool {
         true

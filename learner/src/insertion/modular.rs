@@ -15,6 +15,10 @@
 //! fails from the other is then kept for the half it serves, while the other half's episodes
 //! search on (docs/learning.md, "Pitch bins"). With `share_vectors` a vector found in one bin is
 //! first tried in the bins that have none.
+//!
+//! `elite_proposals` (not in the paper, off by default) keeps the DMP vectors whose episodes came
+//! closest to the goal and offers perturbed copies of the best ones as free proposals
+//! (docs/learning.md, "Elite proposals").
 
 use shared::config::ModularConfig;
 
@@ -27,6 +31,24 @@ pub const DMP_PARAMS: usize = 12;
 /// to `recall` episodes. Five successes before kappa = 3 failures in a row means the vector
 /// inserted about half of the starts or more.
 pub const RECALL_MIN_SUCCESSES: u32 = 5;
+
+/// The vectors with the closest mean approach that `elite_proposals` draws from. Five: a
+/// vector that inserted once by luck and then failed its frozen episodes falls out of the few
+/// best as its mean grows, and a handful keeps the draws from collapsing onto one vector.
+pub const ELITE_SIZE: usize = 5;
+
+/// Vectors whose approach is remembered (the best by mean, the rest forgotten): enough that a
+/// frozen vector's entry survives the free episodes around it.
+const ELITE_ARCHIVE: usize = 32;
+
+/// A DMP vector and the closest approach to the goal of the episodes run with it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EliteVector {
+    pub params: [f64; DMP_PARAMS],
+    /// Mean over `episodes` of each episode's closest distance to the goal, m.
+    pub mean_closest_m: f64,
+    pub episodes: u32,
+}
 
 /// Algorithm 1's state: of the run, or of one start-pitch bin with `pitch_bins` > 1.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -94,6 +116,15 @@ pub struct ModularLearning {
     /// deterministic DMP parameters.
     #[serde(default)]
     mean_proposals: f64,
+    /// The chance that a free episode takes a perturbed elite vector (`elite_proposals`).
+    #[serde(default)]
+    elite_proposals: f64,
+    /// Pre-squash std of that perturbation.
+    #[serde(default)]
+    elite_std: f64,
+    /// The run's remembered vectors (all bins), best mean approach first.
+    #[serde(default)]
+    elites: Vec<EliteVector>,
 }
 
 fn one() -> u32 {
@@ -126,6 +157,9 @@ impl ModularLearning {
             bins: vec![BinState::default(); pitch_bins as usize],
             active_bin: 0,
             mean_proposals: config.mean_proposals.clamp(0.0, 1.0),
+            elite_proposals: config.elite_proposals.clamp(0.0, 1.0),
+            elite_std: config.elite_std,
+            elites: Vec::new(),
         }
     }
 
@@ -211,6 +245,51 @@ impl ModularLearning {
         }
     }
 
+    /// The chance that this episode's free DMP parameters should be a perturbed elite vector:
+    /// `elite_proposals` while the active state holds no vector and `ELITE_SIZE` vectors are
+    /// known, else 0.
+    pub fn elite_chance(&self) -> f64 {
+        if self.end_to_end || self.state.frozen.is_some() || self.elites.len() < ELITE_SIZE {
+            0.0
+        } else {
+            self.elite_proposals
+        }
+    }
+
+    /// Pre-squash std of an elite proposal's perturbation.
+    pub fn elite_std(&self) -> f64 {
+        self.elite_std
+    }
+
+    /// The `ELITE_SIZE` (or fewer) vectors with the closest mean approach, best first.
+    pub fn elites(&self) -> &[EliteVector] {
+        &self.elites[..self.elites.len().min(ELITE_SIZE)]
+    }
+
+    /// Books an episode's closest approach to the goal against the vector it ran with (frozen
+    /// or free; the end-to-end variant keeps none). Only a run with `elite_proposals` keeps the
+    /// archive, so a snapshot without it stays as it was.
+    pub fn record_approach(&mut self, params: &[f64; DMP_PARAMS], closest_m: f64) {
+        if self.end_to_end || self.elite_proposals <= 0.0 || !closest_m.is_finite() {
+            return;
+        }
+        match self.elites.iter_mut().find(|e| e.params == *params) {
+            Some(e) => {
+                e.mean_closest_m += (closest_m - e.mean_closest_m) / f64::from(e.episodes + 1);
+                e.episodes += 1;
+            }
+            None => self.elites.push(EliteVector {
+                params: *params,
+                mean_closest_m: closest_m,
+                episodes: 1,
+            }),
+        }
+        // A stable sort: among equal means the vector seen first stays ahead.
+        self.elites
+            .sort_by(|a, b| a.mean_closest_m.total_cmp(&b.mean_closest_m));
+        self.elites.truncate(ELITE_ARCHIVE);
+    }
+
     /// The DMP parameters an episode uses: the frozen ones if the flag is set, else the agent's.
     pub fn episode_params(&self, proposed: &[f64; DMP_PARAMS]) -> [f64; DMP_PARAMS] {
         self.state.frozen.unwrap_or(*proposed)
@@ -278,6 +357,7 @@ mod tests {
             pitch_bins: 1,
             share_vectors: true,
             mean_proposals: 0.0,
+            ..ModularConfig::default()
         }
     }
 
@@ -319,6 +399,7 @@ mod tests {
             pitch_bins: 1,
             share_vectors: true,
             mean_proposals: 0.0,
+            ..ModularConfig::default()
         });
         let good = [0.4; DMP_PARAMS];
         let lucky = [-0.6; DMP_PARAMS];
@@ -369,6 +450,7 @@ mod tests {
             pitch_bins: 1,
             share_vectors: true,
             mean_proposals: 0.0,
+            ..ModularConfig::default()
         });
         for _ in 0..successes {
             m.end_episode(true, &[0.4; DMP_PARAMS]);
@@ -411,6 +493,7 @@ mod tests {
             pitch_bins,
             share_vectors,
             mean_proposals: 0.0,
+            ..ModularConfig::default()
         })
     }
 
@@ -593,5 +676,81 @@ mod tests {
             m.frozen_vectors(),
             vec![Some(other), Some(found), Some(found)]
         );
+    }
+
+    fn elite_search(kappa: u32) -> ModularLearning {
+        ModularLearning::new(&ModularConfig {
+            kappa,
+            elite_proposals: 0.5,
+            elite_std: 0.2,
+            ..ModularConfig::default()
+        })
+    }
+
+    #[test]
+    fn elites_are_the_vectors_with_the_closest_mean_approach() {
+        let mut m = elite_search(3);
+        assert_eq!(m.elite_chance(), 0.0, "no vectors known yet");
+        for i in 0..ELITE_SIZE - 1 {
+            let v = [i as f64 / 10.0; DMP_PARAMS];
+            m.record_approach(&v, 0.02 + i as f64 / 1000.0);
+            m.end_episode(false, &v);
+        }
+        assert_eq!(m.elite_chance(), 0.0, "fewer than ELITE_SIZE vectors");
+        let lucky = [0.9; DMP_PARAMS];
+        m.record_approach(&lucky, 0.001);
+        assert_eq!(m.elites()[0].params, lucky, "the closest approach leads");
+        m.end_episode(true, &lucky);
+        assert_eq!(m.elite_chance(), 0.0, "frozen: no free proposal");
+        // Its frozen failures stop short: its mean approach grows past the others'.
+        for _ in 0..3 {
+            m.record_approach(&lucky, 0.05);
+            m.end_episode(false, &lucky);
+        }
+        assert!(!m.is_frozen());
+        assert_eq!(m.elite_chance(), 0.5, "released, ELITE_SIZE known");
+        let last = m.elites().last().unwrap();
+        assert_eq!(last.params, lucky, "now the farthest of the five");
+        assert_eq!(last.episodes, 4);
+        assert!((last.mean_closest_m - (0.001 + 3.0 * 0.05) / 4.0).abs() < 1e-12);
+        assert_eq!(m.elites()[0].params, [0.0; DMP_PARAMS]);
+        // The archive is bounded; the elites stay the best ELITE_SIZE.
+        for i in 0..100 {
+            m.record_approach(&[-0.5 + i as f64 / 1000.0; DMP_PARAMS], 0.05);
+        }
+        assert_eq!(m.elites.len(), ELITE_ARCHIVE);
+        assert_eq!(m.elites().len(), ELITE_SIZE);
+        assert_eq!(m.elites()[0].params, [0.0; DMP_PARAMS]);
+    }
+
+    #[test]
+    fn without_elite_proposals_no_archive_is_kept() {
+        let mut m = ModularLearning::new(&config(3, false));
+        for i in 0..10 {
+            m.record_approach(&[i as f64 / 10.0; DMP_PARAMS], 0.01);
+        }
+        assert!(m.elites().is_empty());
+        assert_eq!(m.elite_chance(), 0.0);
+        let mut e2e = ModularLearning::new(&ModularConfig {
+            elite_proposals: 1.0,
+            ..config(3, true)
+        });
+        for i in 0..10 {
+            e2e.record_approach(&[i as f64 / 10.0; DMP_PARAMS], 0.01);
+        }
+        assert!(e2e.elites().is_empty(), "end-to-end keeps none");
+        assert_eq!(e2e.elite_chance(), 0.0);
+    }
+
+    #[test]
+    fn the_elite_archive_survives_a_snapshot() {
+        let mut m = elite_search(3);
+        for i in 0..ELITE_SIZE {
+            m.record_approach(&[i as f64 / 10.0; DMP_PARAMS], 0.01 * i as f64);
+        }
+        let restored: ModularLearning =
+            serde_json::from_value(serde_json::to_value(&m).unwrap()).unwrap();
+        assert_eq!(restored, m);
+        assert_eq!(restored.elite_chance(), 0.5);
     }
 }

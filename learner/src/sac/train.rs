@@ -102,6 +102,7 @@ impl<E: Environment> Trainer<E> {
             self.agent.act(&self.obs, false, &mut self.action);
             self.mean_gated_dims();
             self.search_gated_dims();
+            self.elite_gated_dims();
         }
         self.env
             .action_spec()
@@ -197,6 +198,33 @@ impl<E: Environment> Trainer<E> {
                     (m.clamp(-0.95, 0.95).atanh() + std * f64::from(e)).tanh() as f32
                 }
             };
+        }
+    }
+
+    /// Where the gate is open, with the environment's chance, replaces the gated dimensions of
+    /// the behaviour action with one of the environment's candidates (chosen uniformly),
+    /// perturbed by Gaussian noise before the tanh squash. The random draws are only made where
+    /// the environment offers candidates, so a run without them is unchanged.
+    fn elite_gated_dims(&mut self) {
+        let Some(gate) = &self.agent.gate else {
+            return;
+        };
+        if self.obs[gate.obs_index] < 0.5 {
+            return;
+        }
+        let Some(elites) = self.env.gated_elites() else {
+            return;
+        };
+        if elites.vectors.is_empty() || self.explore_rng.uniform(0.0, 1.0) >= elites.chance as f32 {
+            return;
+        }
+        let pick = ((self.explore_rng.uniform(0.0, 1.0) * elites.vectors.len() as f32) as usize)
+            .min(elites.vectors.len() - 1);
+        let mut noise = vec![0.0f32; gate.dims.len()];
+        self.explore_rng.fill_normal(&mut noise);
+        for ((i, e), centre) in gate.dims.clone().zip(noise).zip(elites.vectors[pick]) {
+            let centre = centre.clamp(-0.999, 0.999).atanh();
+            self.action[i] = (centre + elites.std * f64::from(e)).tanh() as f32;
         }
     }
 
@@ -421,6 +449,8 @@ mod tests {
         inner: Pendulum,
         time_limit_is_terminal: bool,
         gated_mean_chance: f64,
+        /// Offered as `gated_elites` (chance, std, candidates) where set.
+        elites: Option<(f64, f64, Vec<Vec<f64>>)>,
     }
 
     impl HookedPendulum {
@@ -429,6 +459,7 @@ mod tests {
                 inner: Pendulum::new(0),
                 time_limit_is_terminal,
                 gated_mean_chance,
+                elites: None,
             }
         }
     }
@@ -459,6 +490,66 @@ mod tests {
         fn gated_mean_chance(&self) -> f64 {
             self.gated_mean_chance
         }
+        fn gated_elites(&self) -> Option<crate::env::GatedElites<'_>> {
+            self.elites
+                .as_ref()
+                .map(|(chance, std, vectors)| crate::env::GatedElites {
+                    chance: *chance,
+                    std: *std,
+                    vectors: vectors.iter().map(|v| &v[..]).collect(),
+                })
+        }
+    }
+
+    /// Where the gate is open, the environment's elite chance of the behaviour actions take
+    /// their gated dimensions from one of its candidates, perturbed before the squash; without
+    /// candidates no random draw is made.
+    #[test]
+    fn gated_elites_replace_the_gated_dims_with_a_perturbed_candidate() {
+        let mut tr = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
+        tr.agent.gate = Some(crate::env::ActionGate {
+            obs_index: 0,
+            dims: 0..1,
+        });
+        let draw = |tr: &mut Trainer<HookedPendulum>, gate: f32| {
+            tr.obs[0] = gate;
+            tr.action[0] = 2.0; // outside tanh's range: no candidate equals it
+            tr.elite_gated_dims();
+            tr.action[0]
+        };
+        let rng_before = tr.explore_rng.uniform(0.0, 1.0);
+        let mut again = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
+        assert_eq!(draw(&mut again, 1.0), 2.0, "no candidates leave the sample");
+        assert_eq!(
+            again.explore_rng.uniform(0.0, 1.0),
+            rng_before,
+            "no candidates draw nothing from the exploration stream"
+        );
+        tr.env.elites = Some((1.0, 0.01, vec![vec![0.5], vec![-0.5]]));
+        assert_eq!(draw(&mut tr, 0.0), 2.0, "a closed gate leaves the sample");
+        let draws: Vec<f32> = (0..2000).map(|_| draw(&mut tr, 1.0)).collect();
+        let near = |c: f32| draws.iter().filter(|a| (**a - c).abs() < 0.05).count();
+        assert_eq!(
+            near(0.5) + near(-0.5),
+            2000,
+            "every draw is near a candidate"
+        );
+        assert!(
+            (900..1100).contains(&near(0.5)),
+            "{} of 2000 near 0.5",
+            near(0.5)
+        );
+        let spread = |c: f32| {
+            draws
+                .iter()
+                .filter(|a| (**a - c).abs() < 0.05)
+                .map(|a| (a - c).abs())
+                .sum::<f32>()
+        };
+        assert!(spread(0.5) > 0.0, "the candidate is perturbed");
+        tr.env.elites = Some((0.5, 0.01, vec![vec![0.5]]));
+        let replaced = (0..2000).filter(|_| draw(&mut tr, 1.0) != 2.0).count();
+        assert!((900..1100).contains(&replaced), "{replaced} of 2000 at 0.5");
     }
 
     /// Where the gate is open, the environment's `gated_mean_chance` of the behaviour actions

@@ -608,6 +608,17 @@ pub struct ModularConfig {
     /// most episodes while the mean of one seed's actor inserted from those starts in
     /// evaluation (docs/learning.md, "Mean proposals").
     pub mean_proposals: f64,
+    /// The chance that a free episode's DMP parameters are a perturbed copy of one of the
+    /// vectors that came closest to the goal so far (0: never, as the paper). A vector's
+    /// fitness is the mean, over the episodes run with it (free or frozen), of the episode's
+    /// closest approach to the goal; the `ELITE_SIZE` best are the elites (insertion/modular.rs).
+    /// Not in the paper: an inserting vector is a rare draw of the actor (about one in 70 on
+    /// A4), and a vector that came within millimetres of the hole told the actor's search
+    /// nothing (docs/learning.md, "Elite proposals").
+    pub elite_proposals: f64,
+    /// Standard deviation of the perturbation of an elite proposal, before the tanh squash
+    /// (the initial policy's DMP draws use `exploration.initial_dmp_std`, 1.0).
+    pub elite_std: f64,
 }
 
 impl Default for LearnerConfig {
@@ -752,6 +763,8 @@ impl Default for ModularConfig {
             pitch_bins: 1,
             share_vectors: true,
             mean_proposals: 0.0,
+            elite_proposals: 0.0,
+            elite_std: 0.3,
         }
     }
 }
@@ -914,5 +927,7 @@ impl Validate for ModularConfig {
         v.int_range("kappa", self.kappa.into(), 1, 1_000_000);
         v.int_range("pitch_bins", self.pitch_bins.into(), 1, 16);
         v.range("mean_proposals", self.mean_proposals, 0.0, 1.0);
+        v.range("elite_proposals", self.elite_proposals, 0.0, 1.0);
+        v.range("elite_std", self.elite_std, 1e-4, 10.0);
     }
 }

@@ -163,6 +163,21 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(bounded.join("usb-cap5.toml")).unwrap(),
         usb_expected
     );
+    // The elite-proposal runs: learner-usb.toml and learner-a4.toml with elite proposals.
+    let with_elites = |mut c: LearnerConfig| {
+        c.modular.elite_proposals = 0.5;
+        c.modular.elite_std = 0.3;
+        c
+    };
+    let elite = crate::workspace_root().join("docs/results/elite");
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("usb-elite.toml")).unwrap(),
+        with_elites(usb_expected.clone())
+    );
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("a4-elite.toml")).unwrap(),
+        with_elites(a4.clone())
+    );
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
     // kappa 10, two pitch bins and mean proposals after a release; plug-mean.toml, with which its
     // results ran, is the same but for its 20 validation episodes.
@@ -176,6 +191,11 @@ fn shipped_configs_parse() {
     assert_eq!(
         load::<LearnerConfig>(bounded.join("plug-cap5.toml")).unwrap(),
         with_rotation_bound(expected.clone(), 5.0)
+    );
+    // plug-elite.toml is plug-cap5.toml with elite proposals.
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("plug-elite.toml")).unwrap(),
+        with_elites(with_rotation_bound(expected.clone(), 5.0))
     );
     // plug-mean.toml, plug-bins-share.toml and plug-one-state.toml ran with 20.
     expected.validation.episodes = 20;
