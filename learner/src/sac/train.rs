@@ -501,30 +501,55 @@ mod tests {
         }
     }
 
-    /// Where the gate is open, the environment's elite chance of the behaviour actions take
-    /// their gated dimensions from one of its candidates, perturbed before the squash; without
-    /// candidates no random draw is made.
-    #[test]
-    fn gated_elites_replace_the_gated_dims_with_a_perturbed_candidate() {
+    /// A trainer whose action 0 is gated by observation 0.
+    fn gated_trainer() -> Trainer<HookedPendulum> {
         let mut tr = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
         tr.agent.gate = Some(crate::env::ActionGate {
             obs_index: 0,
             dims: 0..1,
         });
-        let draw = |tr: &mut Trainer<HookedPendulum>, gate: f32| {
-            tr.obs[0] = gate;
-            tr.action[0] = 2.0; // outside tanh's range: no candidate equals it
-            tr.elite_gated_dims();
-            tr.action[0]
-        };
-        let rng_before = tr.explore_rng.uniform(0.0, 1.0);
-        let mut again = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
-        assert_eq!(draw(&mut again, 1.0), 2.0, "no candidates leave the sample");
+        tr
+    }
+
+    /// Action 0 after `hook` ran on a behaviour action of 2.0 (outside tanh's range, so no
+    /// actor output or candidate equals it), with the gate at `gate`.
+    fn gated_draw(
+        tr: &mut Trainer<HookedPendulum>,
+        gate: f32,
+        hook: impl Fn(&mut Trainer<HookedPendulum>),
+    ) -> f32 {
+        tr.obs[0] = gate;
+        tr.action[0] = 2.0;
+        hook(tr);
+        tr.action[0]
+    }
+
+    /// Checks that `hook`, on a hooked environment that asks for nothing, leaves the sample and
+    /// draws nothing from the exploration stream; returns a fresh gated trainer.
+    fn leaves_the_sample_and_the_stream(
+        hook: impl Fn(&mut Trainer<HookedPendulum>),
+    ) -> Trainer<HookedPendulum> {
+        let mut tr = gated_trainer();
+        let next = tr.explore_rng.uniform(0.0, 1.0);
+        let mut again = gated_trainer();
+        assert_eq!(gated_draw(&mut again, 1.0, &hook), 2.0, "the sample stays");
         assert_eq!(
             again.explore_rng.uniform(0.0, 1.0),
-            rng_before,
-            "no candidates draw nothing from the exploration stream"
+            next,
+            "nothing drawn from the exploration stream"
         );
+        gated_trainer()
+    }
+
+    /// Where the gate is open, the environment's elite chance of the behaviour actions take
+    /// their gated dimensions from one of its candidates, perturbed before the squash; without
+    /// candidates no random draw is made.
+    #[test]
+    fn gated_elites_replace_the_gated_dims_with_a_perturbed_candidate() {
+        let hook = |tr: &mut Trainer<HookedPendulum>| tr.elite_gated_dims();
+        let draw = |tr: &mut Trainer<HookedPendulum>, gate: f32| gated_draw(tr, gate, hook);
+        // Without candidates the sample stays and no random number is drawn.
+        let mut tr = leaves_the_sample_and_the_stream(hook);
         tr.env.elites = Some((1.0, 0.01, vec![vec![0.5], vec![-0.5]]));
         assert_eq!(draw(&mut tr, 0.0), 2.0, "a closed gate leaves the sample");
         let draws: Vec<f32> = (0..2000).map(|_| draw(&mut tr, 1.0)).collect();
@@ -556,26 +581,11 @@ mod tests {
     /// take their gated dimensions from tanh(mu); at 0 no random draw is made.
     #[test]
     fn gated_mean_chance_replaces_the_gated_dims_with_the_actors_mean() {
-        let mut tr = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
-        tr.agent.gate = Some(crate::env::ActionGate {
-            obs_index: 0,
-            dims: 0..1,
-        });
+        let hook = |tr: &mut Trainer<HookedPendulum>| tr.mean_gated_dims();
+        let draw = |tr: &mut Trainer<HookedPendulum>, gate: f32| gated_draw(tr, gate, hook);
+        // At chance 0 the sample stays and no random number is drawn.
+        let mut tr = leaves_the_sample_and_the_stream(hook);
         let mut mean = [0.0f32];
-        let draw = |tr: &mut Trainer<HookedPendulum>, gate: f32| {
-            tr.obs[0] = gate;
-            tr.action[0] = 2.0; // outside tanh's range: no actor output equals it
-            tr.mean_gated_dims();
-            tr.action[0]
-        };
-        let rng_before = tr.explore_rng.uniform(0.0, 1.0);
-        let mut again = Trainer::new(HookedPendulum::new(false, 0.0), &tiny(), 0);
-        assert_eq!(draw(&mut again, 1.0), 2.0, "chance 0 leaves the sample");
-        assert_eq!(
-            again.explore_rng.uniform(0.0, 1.0),
-            rng_before,
-            "chance 0 draws nothing from the exploration stream"
-        );
         tr.env.gated_mean_chance = 1.0;
         assert_eq!(draw(&mut tr, 0.0), 2.0, "a closed gate leaves the sample");
         let a = draw(&mut tr, 1.0);
