@@ -512,6 +512,7 @@ impl InsertionCore {
             "mean_proposals",
             "elite_proposals",
             "elite_std",
+            "elite_forget_released",
         ] {
             if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
                 m.insert(setting.to_owned(), v.clone());

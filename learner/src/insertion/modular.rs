@@ -122,6 +122,9 @@ pub struct ModularLearning {
     /// Pre-squash std of that perturbation.
     #[serde(default)]
     elite_std: f64,
+    /// A released vector leaves `elites`.
+    #[serde(default)]
+    elite_forget_released: bool,
     /// The run's remembered vectors (all bins), best mean approach first.
     #[serde(default)]
     elites: Vec<EliteVector>,
@@ -159,6 +162,7 @@ impl ModularLearning {
             mean_proposals: config.mean_proposals.clamp(0.0, 1.0),
             elite_proposals: config.elite_proposals.clamp(0.0, 1.0),
             elite_std: config.elite_std,
+            elite_forget_released: config.elite_forget_released,
             elites: Vec::new(),
         }
     }
@@ -331,6 +335,9 @@ impl ModularLearning {
                 s.free_failures = 0;
                 s.bin_releases += 1;
                 self.releases += 1;
+                if self.elite_forget_released {
+                    self.elites.retain(|e| e.params != vector);
+                }
             }
         } else if self.recall > 0 {
             s.free_failures += 1;
@@ -721,6 +728,43 @@ mod tests {
         assert_eq!(m.elites.len(), ELITE_ARCHIVE);
         assert_eq!(m.elites().len(), ELITE_SIZE);
         assert_eq!(m.elites()[0].params, [0.0; DMP_PARAMS]);
+    }
+
+    /// A vector that inserted five times and then failed kappa = 3 times in a row, among four
+    /// free vectors that came no closer than 20 mm.
+    fn released_after_successes(forget: bool) -> (ModularLearning, [f64; DMP_PARAMS]) {
+        let mut m = ModularLearning::new(&ModularConfig {
+            elite_proposals: 0.5,
+            elite_forget_released: forget,
+            ..ModularConfig::default()
+        });
+        for i in 0..ELITE_SIZE {
+            let v = [i as f64 / 10.0; DMP_PARAMS];
+            m.record_approach(&v, 0.02 + i as f64 / 1000.0);
+            m.end_episode(false, &v);
+        }
+        let good = [0.9; DMP_PARAMS];
+        for _ in 0..5 {
+            m.record_approach(&good, 0.001);
+            m.end_episode(true, &good);
+        }
+        for _ in 0..3 {
+            m.record_approach(&good, 0.03);
+            m.end_episode(false, &good);
+        }
+        assert!(!m.is_frozen(), "released after kappa failures");
+        (m, good)
+    }
+
+    #[test]
+    fn a_released_vector_stays_an_elite_unless_forgotten() {
+        let (kept, good) = released_after_successes(false);
+        assert_eq!(kept.elites()[0].params, good, "its successes keep it first");
+        let (forgot, good) = released_after_successes(true);
+        assert!(forgot.elites.iter().all(|e| e.params != good));
+        assert_eq!(forgot.elites()[0].params, [0.0; DMP_PARAMS]);
+        assert_eq!(forgot.elites().len(), ELITE_SIZE);
+        assert_eq!(forgot.elite_chance(), 0.5);
     }
 
     #[test]

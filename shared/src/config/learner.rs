@@ -619,6 +619,11 @@ pub struct ModularConfig {
     /// Standard deviation of the perturbation of an elite proposal, before the tanh squash
     /// (the initial policy's DMP draws use `exploration.initial_dmp_std`, 1.0).
     pub elite_std: f64,
+    /// A vector Algorithm 1 releases (kappa failures in a row while frozen) leaves the elites.
+    /// Off: its mean approach, which its successes while frozen keep small, keeps it among them,
+    /// so that half of the search after a release draws near the vector just judged
+    /// insufficient (docs/learning.md, "Elite proposals").
+    pub elite_forget_released: bool,
 }
 
 impl Default for LearnerConfig {
@@ -765,6 +770,7 @@ impl Default for ModularConfig {
             mean_proposals: 0.0,
             elite_proposals: 0.0,
             elite_std: 0.3,
+            elite_forget_released: false,
         }
     }
 }

@@ -178,6 +178,19 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(elite.join("a4-elite.toml")).unwrap(),
         with_elites(a4.clone())
     );
+    // The variant that forgets a released vector: the same with `elite_forget_released`.
+    let forgetting = |mut c: LearnerConfig| {
+        c.modular.elite_forget_released = true;
+        c
+    };
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("usb-elite-forget.toml")).unwrap(),
+        forgetting(with_elites(usb_expected.clone()))
+    );
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("a4-elite-forget.toml")).unwrap(),
+        forgetting(with_elites(a4.clone()))
+    );
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
     // kappa 10, two pitch bins and mean proposals after a release; plug-mean.toml, with which its
     // results ran, is the same but for its 20 validation episodes.
