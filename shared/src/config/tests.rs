@@ -210,6 +210,10 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(elite.join("plug-elite.toml")).unwrap(),
         with_elites(with_rotation_bound(expected.clone(), 5.0))
     );
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("plug-elite-forget.toml")).unwrap(),
+        forgetting(with_elites(with_rotation_bound(expected.clone(), 5.0)))
+    );
     // plug-mean.toml, plug-bins-share.toml and plug-one-state.toml ran with 20.
     expected.validation.episodes = 20;
     let mean = load::<LearnerConfig>(results.join("plug-mean.toml")).unwrap();
