@@ -206,13 +206,14 @@ fn shipped_configs_parse() {
         with_rotation_bound(expected.clone(), 5.0)
     );
     // plug-elite.toml is plug-cap5.toml with elite proposals.
+    let plug_elite = with_elites(with_rotation_bound(expected.clone(), 5.0));
     assert_eq!(
         load::<LearnerConfig>(elite.join("plug-elite.toml")).unwrap(),
-        with_elites(with_rotation_bound(expected.clone(), 5.0))
+        plug_elite
     );
     assert_eq!(
         load::<LearnerConfig>(elite.join("plug-elite-forget.toml")).unwrap(),
-        forgetting(with_elites(with_rotation_bound(expected.clone(), 5.0)))
+        forgetting(plug_elite)
     );
     // plug-mean.toml, plug-bins-share.toml and plug-one-state.toml ran with 20.
     expected.validation.episodes = 20;
