@@ -67,6 +67,7 @@ fn slurm_scripts_pass_bash_n_with_one_array_task_per_run() {
         ("smoke.toml", 4),
         ("fig6.toml", 15),
         ("fig6-30k.toml", 15),
+        ("fig6-bound.toml", 15),
         ("fig7.toml", 30),
         ("ablations.toml", 24),
         ("ablations-15k.toml", 24),
