@@ -338,6 +338,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "best_validation_success_rate": best.best().filter(|_| validated).map(|(_, rate)| rate),
         "validation_checks": validation.as_ref().map(|v| v.rows().len()),
         "training_by_start_group": by_start_group(&run.rows, 100),
+        "algorithm1": {
+            "releases": trainer.env.modular().releases(),
+            "recalls": trainer.env.modular().recalls(),
+            "kept": trainer.env.modular().kept(),
+        },
     });
     write_atomic(
         &out.join("summary.json"),

@@ -513,6 +513,7 @@ impl InsertionCore {
             "elite_proposals",
             "elite_std",
             "elite_forget_released",
+            "keep_rate",
         ] {
             if let (Some(m), Some(v)) = (modular.as_object_mut(), mine.get(setting)) {
                 m.insert(setting.to_owned(), v.clone());

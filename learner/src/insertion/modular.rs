@@ -19,6 +19,10 @@
 //! `elite_proposals` (not in the paper, off by default) keeps the DMP vectors whose episodes came
 //! closest to the goal and offers perturbed copies of the best ones as free proposals
 //! (docs/learning.md, "Elite proposals").
+//!
+//! `keep_rate` (not in the paper, off by default) keeps a frozen vector through `kappa`
+//! failures in a row while it still inserts that share of its last `KEEP_WINDOW` episodes
+//! (docs/learning.md, "Keeping a proven vector").
 
 use shared::config::ModularConfig;
 
@@ -40,6 +44,12 @@ pub const ELITE_SIZE: usize = 5;
 /// Vectors whose approach is remembered (the best by mean, the rest forgotten): enough that a
 /// frozen vector's entry survives the free episodes around it.
 const ELITE_ARCHIVE: usize = 32;
+
+/// The frozen episodes over which `keep_rate` judges a vector: Algorithm 1's convergence window.
+/// Short enough that a vector the controller has stopped serving falls below the rate within a
+/// few more failures; long enough that three failures in a row leave a vector that inserts
+/// 85 % of its starts at 0.85.
+pub const KEEP_WINDOW: usize = 20;
 
 /// A DMP vector and the closest approach to the goal of the episodes run with it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -71,6 +81,11 @@ struct BinState {
     /// `releases`, which the flattened active state sits beside in a snapshot).
     #[serde(default)]
     bin_releases: u32,
+    /// Outcomes (true: inserted) of the frozen vector's last `KEEP_WINDOW` episodes, oldest
+    /// first, the success that froze it included; empty for a vector frozen otherwise (shared
+    /// from another bin, recalled, given to `freeze`).
+    #[serde(default)]
+    recent_outcomes: Vec<bool>,
 }
 
 impl BinState {
@@ -80,6 +95,22 @@ impl BinState {
         self.frozen = Some(vector);
         self.failures = 0;
         self.free_failures = 0;
+    }
+
+    fn book_outcome(&mut self, success: bool) {
+        if self.recent_outcomes.len() >= KEEP_WINDOW {
+            self.recent_outcomes.remove(0);
+        }
+        self.recent_outcomes.push(success);
+    }
+
+    /// The share of the frozen vector's recent episodes that inserted (0 with none booked).
+    fn recent_success_rate(&self) -> f64 {
+        if self.recent_outcomes.is_empty() {
+            return 0.0;
+        }
+        let successes = self.recent_outcomes.iter().filter(|&&ok| ok).count();
+        successes as f64 / self.recent_outcomes.len() as f64
     }
 }
 
@@ -125,6 +156,13 @@ pub struct ModularLearning {
     /// A released vector leaves `elites`.
     #[serde(default)]
     elite_forget_released: bool,
+    /// A frozen vector whose recent success rate is at least this is not released (0: off).
+    #[serde(default)]
+    keep_rate: f64,
+    /// Releases `keep_rate` put off (all bins), for logging: each is an episode that ended a
+    /// run of `kappa` or more failures with the vector kept.
+    #[serde(default)]
+    kept: u32,
     /// The run's remembered vectors (all bins), best mean approach first.
     #[serde(default)]
     elites: Vec<EliteVector>,
@@ -163,6 +201,8 @@ impl ModularLearning {
             elite_proposals: config.elite_proposals.clamp(0.0, 1.0),
             elite_std: config.elite_std,
             elite_forget_released: config.elite_forget_released,
+            keep_rate: config.keep_rate.clamp(0.0, 1.0),
+            kept: 0,
             elites: Vec::new(),
         }
     }
@@ -227,12 +267,19 @@ impl ModularLearning {
         self.recalls
     }
 
+    /// Episodes in which `keep_rate` kept a vector that Algorithm 1 alone would have released
+    /// (counted on every failure from the `kappa`-th in a row on).
+    pub fn kept(&self) -> u32 {
+        self.kept
+    }
+
     /// Sets the flag of every bin with `params` as the frozen parameters, as a success with them
     /// would (the failure counters restart). `learner eval --dmp` evaluates a given vector with
     /// it; in evaluation mode no episode releases it.
     pub fn freeze(&mut self, params: [f64; DMP_PARAMS]) {
         for s in std::iter::once(&mut self.state).chain(self.bins.iter_mut()) {
             s.hold(params);
+            s.recent_outcomes.clear();
         }
     }
 
@@ -313,6 +360,7 @@ impl ModularLearning {
                     if b != self.active_bin && other.frozen.is_none() {
                         other.hold(*params);
                         other.frozen_successes = 0;
+                        other.recent_outcomes.clear();
                     }
                 }
             }
@@ -320,11 +368,19 @@ impl ModularLearning {
                 s.frozen_successes += 1;
             } else {
                 s.frozen_successes = 1;
+                s.recent_outcomes.clear();
             }
+            s.book_outcome(true);
             s.hold(*params);
         } else if let Some(vector) = s.frozen {
             s.failures += 1;
-            if s.failures >= self.kappa {
+            s.book_outcome(false);
+            // The counter keeps counting while the vector is kept, so the release comes with the
+            // first failure that leaves its recent rate below `keep_rate`.
+            let proven = self.keep_rate > 0.0 && s.recent_success_rate() >= self.keep_rate;
+            if s.failures >= self.kappa && proven {
+                self.kept += 1;
+            } else if s.failures >= self.kappa {
                 if s.frozen_successes >= RECALL_MIN_SUCCESSES
                     && s.best.is_none_or(|(_, n)| s.frozen_successes >= n)
                 {
@@ -333,6 +389,7 @@ impl ModularLearning {
                 s.frozen = None;
                 s.failures = 0;
                 s.free_failures = 0;
+                s.recent_outcomes.clear();
                 s.bin_releases += 1;
                 self.releases += 1;
                 if self.elite_forget_released {
@@ -346,6 +403,7 @@ impl ModularLearning {
             {
                 s.hold(vector);
                 s.frozen_successes = successes;
+                s.recent_outcomes.clear();
                 self.recalls += 1;
             }
         }
@@ -481,6 +539,99 @@ mod tests {
         let m = released_then_failing(0, 2 * RECALL_MIN_SUCCESSES, 100);
         assert!(!m.is_frozen());
         assert_eq!(m.recalls(), 0);
+    }
+
+    fn keeping(keep_rate: f64) -> ModularLearning {
+        ModularLearning::new(&ModularConfig {
+            kappa: 3,
+            keep_rate,
+            ..ModularConfig::default()
+        })
+    }
+
+    #[test]
+    fn a_proven_vector_is_kept_through_kappa_failures() {
+        let proven = [0.3; DMP_PARAMS];
+        let mut m = keeping(0.6);
+        // 17 insertions in a row (the first freezes it), then three failures: 17 of 20.
+        for _ in 0..17 {
+            m.end_episode(true, &proven);
+        }
+        for _ in 0..3 {
+            m.end_episode(false, &proven);
+        }
+        assert!(m.is_frozen(), "17 of its last 20 is above 0.6");
+        assert_eq!(m.releases(), 0);
+        assert_eq!(m.kept(), 1);
+        // Without keep_rate the same episodes release it, as Algorithm 1 does.
+        let mut paper = keeping(0.0);
+        for _ in 0..17 {
+            paper.end_episode(true, &proven);
+        }
+        for _ in 0..3 {
+            paper.end_episode(false, &proven);
+        }
+        assert!(!paper.is_frozen());
+        assert_eq!(paper.releases(), 1);
+        assert_eq!(paper.kept(), 0);
+    }
+
+    #[test]
+    fn a_kept_vector_is_released_once_its_recent_rate_falls() {
+        let proven = [0.3; DMP_PARAMS];
+        let mut m = keeping(0.6);
+        for _ in 0..17 {
+            m.end_episode(true, &proven);
+        }
+        // The window holds the last 20: after f failures in a row it holds 20 - f successes,
+        // and 12 of 20 is still 0.6; the ninth failure leaves 11 of 20 and releases it.
+        for f in 1..=8 {
+            m.end_episode(false, &proven);
+            assert!(m.is_frozen(), "released after {f} failures");
+        }
+        m.end_episode(false, &proven);
+        assert!(!m.is_frozen());
+        assert_eq!(m.releases(), 1);
+        assert_eq!(m.kept(), 6, "failures 3 to 8 each put the release off");
+    }
+
+    #[test]
+    fn a_lucky_vector_is_released_at_kappa() {
+        let lucky = [-0.5; DMP_PARAMS];
+        let mut m = keeping(0.6);
+        // Frozen by one success, then S F F F: 2 of 5 is below the rate.
+        m.end_episode(true, &lucky);
+        m.end_episode(true, &lucky);
+        for _ in 0..3 {
+            m.end_episode(false, &lucky);
+        }
+        assert!(!m.is_frozen());
+        assert_eq!(m.kept(), 0);
+        // A new vector starts with a window of its own: one success, no history of `lucky`.
+        let next = [0.8; DMP_PARAMS];
+        m.end_episode(true, &next);
+        for _ in 0..3 {
+            m.end_episode(false, &next);
+        }
+        assert!(!m.is_frozen(), "1 of 4 is below the rate");
+        assert_eq!(m.releases(), 2);
+    }
+
+    #[test]
+    fn the_keep_window_survives_a_snapshot() {
+        let proven = [0.3; DMP_PARAMS];
+        let mut m = keeping(0.6);
+        for _ in 0..17 {
+            m.end_episode(true, &proven);
+        }
+        let mut restored: ModularLearning =
+            serde_json::from_value(serde_json::to_value(&m).unwrap()).unwrap();
+        for _ in 0..3 {
+            m.end_episode(false, &proven);
+            restored.end_episode(false, &proven);
+        }
+        assert_eq!(restored, m);
+        assert!(restored.is_frozen());
     }
 
     #[test]

@@ -624,6 +624,13 @@ pub struct ModularConfig {
     /// so that half of the search after a release draws near the vector just judged
     /// insufficient (docs/learning.md, "Elite proposals").
     pub elite_forget_released: bool,
+    /// A frozen vector that inserted at least this share of its last `KEEP_WINDOW` (20)
+    /// episodes is kept through `kappa` failures in a row: the release waits until its recent
+    /// share falls below it (0: never kept, Algorithm 1 as the paper has it). Not in the paper:
+    /// with kappa 3, vectors that inserted 75-95 % of their episodes met three failures in a row
+    /// within a hundred or two and were released, and the search after it lost A3 seed 4 and
+    /// several A2 runs their convergence (docs/learning.md, "Keeping a proven vector").
+    pub keep_rate: f64,
 }
 
 impl Default for LearnerConfig {
@@ -771,6 +778,7 @@ impl Default for ModularConfig {
             elite_proposals: 0.0,
             elite_std: 0.3,
             elite_forget_released: false,
+            keep_rate: 0.0,
         }
     }
 }
@@ -935,5 +943,6 @@ impl Validate for ModularConfig {
         v.range("mean_proposals", self.mean_proposals, 0.0, 1.0);
         v.range("elite_proposals", self.elite_proposals, 0.0, 1.0);
         v.range("elite_std", self.elite_std, 1e-4, 10.0);
+        v.range("keep_rate", self.keep_rate, 0.0, 1.0);
     }
 }

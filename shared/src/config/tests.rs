@@ -119,6 +119,20 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(bounded.join("a2-cap5.toml")).unwrap(),
         a2_bounded
     );
+    // The runs that keep a proven vector: the same two with `modular.keep_rate`.
+    let keeping = |mut c: LearnerConfig| {
+        c.modular.keep_rate = 0.6;
+        c
+    };
+    let keep = crate::workspace_root().join("docs/results/keep");
+    assert_eq!(
+        load::<LearnerConfig>(keep.join("a3-keep.toml")).unwrap(),
+        keeping(stochastic_checks.clone())
+    );
+    assert_eq!(
+        load::<LearnerConfig>(keep.join("a2-keep.toml")).unwrap(),
+        keeping(a2_bounded.clone())
+    );
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
     // no bound on the subgoal's rotation, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
