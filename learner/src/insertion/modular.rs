@@ -541,36 +541,37 @@ mod tests {
         assert_eq!(m.recalls(), 0);
     }
 
-    fn keeping(keep_rate: f64) -> ModularLearning {
-        ModularLearning::new(&ModularConfig {
+    /// Kappa 3 and `keep_rate`; `PROVEN` frozen by its first success and inserting `successes`
+    /// times in all.
+    fn keeping(keep_rate: f64, successes: u32) -> ModularLearning {
+        let mut m = ModularLearning::new(&ModularConfig {
             kappa: 3,
             keep_rate,
             ..ModularConfig::default()
-        })
+        });
+        run_outcomes(&mut m, &PROVEN, true, successes);
+        m
+    }
+
+    const PROVEN: [f64; DMP_PARAMS] = [0.3; DMP_PARAMS];
+
+    fn run_outcomes(m: &mut ModularLearning, params: &[f64; DMP_PARAMS], success: bool, n: u32) {
+        for _ in 0..n {
+            m.end_episode(success, params);
+        }
     }
 
     #[test]
     fn a_proven_vector_is_kept_through_kappa_failures() {
-        let proven = [0.3; DMP_PARAMS];
-        let mut m = keeping(0.6);
-        // 17 insertions in a row (the first freezes it), then three failures: 17 of 20.
-        for _ in 0..17 {
-            m.end_episode(true, &proven);
-        }
-        for _ in 0..3 {
-            m.end_episode(false, &proven);
-        }
+        // 17 insertions in a row, then three failures: 17 of the last 20.
+        let mut m = keeping(0.6, 17);
+        run_outcomes(&mut m, &PROVEN, false, 3);
         assert!(m.is_frozen(), "17 of its last 20 is above 0.6");
         assert_eq!(m.releases(), 0);
         assert_eq!(m.kept(), 1);
         // Without keep_rate the same episodes release it, as Algorithm 1 does.
-        let mut paper = keeping(0.0);
-        for _ in 0..17 {
-            paper.end_episode(true, &proven);
-        }
-        for _ in 0..3 {
-            paper.end_episode(false, &proven);
-        }
+        let mut paper = keeping(0.0, 17);
+        run_outcomes(&mut paper, &PROVEN, false, 3);
         assert!(!paper.is_frozen());
         assert_eq!(paper.releases(), 1);
         assert_eq!(paper.kept(), 0);
@@ -578,18 +579,14 @@ mod tests {
 
     #[test]
     fn a_kept_vector_is_released_once_its_recent_rate_falls() {
-        let proven = [0.3; DMP_PARAMS];
-        let mut m = keeping(0.6);
-        for _ in 0..17 {
-            m.end_episode(true, &proven);
-        }
+        let mut m = keeping(0.6, 17);
         // The window holds the last 20: after f failures in a row it holds 20 - f successes,
         // and 12 of 20 is still 0.6; the ninth failure leaves 11 of 20 and releases it.
         for f in 1..=8 {
-            m.end_episode(false, &proven);
+            m.end_episode(false, &PROVEN);
             assert!(m.is_frozen(), "released after {f} failures");
         }
-        m.end_episode(false, &proven);
+        m.end_episode(false, &PROVEN);
         assert!(!m.is_frozen());
         assert_eq!(m.releases(), 1);
         assert_eq!(m.kept(), 6, "failures 3 to 8 each put the release off");
@@ -597,39 +594,26 @@ mod tests {
 
     #[test]
     fn a_lucky_vector_is_released_at_kappa() {
-        let lucky = [-0.5; DMP_PARAMS];
-        let mut m = keeping(0.6);
         // Frozen by one success, then S F F F: 2 of 5 is below the rate.
-        m.end_episode(true, &lucky);
-        m.end_episode(true, &lucky);
-        for _ in 0..3 {
-            m.end_episode(false, &lucky);
-        }
+        let mut m = keeping(0.6, 2);
+        run_outcomes(&mut m, &PROVEN, false, 3);
         assert!(!m.is_frozen());
         assert_eq!(m.kept(), 0);
-        // A new vector starts with a window of its own: one success, no history of `lucky`.
+        // A new vector starts with a window of its own: one success, no history of `PROVEN`.
         let next = [0.8; DMP_PARAMS];
-        m.end_episode(true, &next);
-        for _ in 0..3 {
-            m.end_episode(false, &next);
-        }
+        run_outcomes(&mut m, &next, true, 1);
+        run_outcomes(&mut m, &next, false, 3);
         assert!(!m.is_frozen(), "1 of 4 is below the rate");
         assert_eq!(m.releases(), 2);
     }
 
     #[test]
     fn the_keep_window_survives_a_snapshot() {
-        let proven = [0.3; DMP_PARAMS];
-        let mut m = keeping(0.6);
-        for _ in 0..17 {
-            m.end_episode(true, &proven);
-        }
+        let mut m = keeping(0.6, 17);
         let mut restored: ModularLearning =
             serde_json::from_value(serde_json::to_value(&m).unwrap()).unwrap();
-        for _ in 0..3 {
-            m.end_episode(false, &proven);
-            restored.end_episode(false, &proven);
-        }
+        run_outcomes(&mut m, &PROVEN, false, 3);
+        run_outcomes(&mut restored, &PROVEN, false, 3);
         assert_eq!(restored, m);
         assert!(restored.is_frozen());
     }

@@ -125,14 +125,13 @@ fn shipped_configs_parse() {
         c
     };
     let keep = crate::workspace_root().join("docs/results/keep");
-    assert_eq!(
-        load::<LearnerConfig>(keep.join("a3-keep.toml")).unwrap(),
-        keeping(stochastic_checks.clone())
-    );
-    assert_eq!(
-        load::<LearnerConfig>(keep.join("a2-keep.toml")).unwrap(),
-        keeping(a2_bounded.clone())
-    );
+    for (file, without) in [
+        ("a3-keep.toml", &stochastic_checks),
+        ("a2-keep.toml", &a2_bounded),
+    ] {
+        let loaded = load::<LearnerConfig>(keep.join(file)).unwrap();
+        assert_eq!(loaded, keeping(without.clone()), "{file}");
+    }
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
     // no bound on the subgoal's rotation, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
