@@ -97,6 +97,12 @@ impl BinState {
         self.free_failures = 0;
     }
 
+    /// Freezes a vector new to this state: `hold`, with an empty `keep_rate` window.
+    fn hold_new(&mut self, vector: [f64; DMP_PARAMS]) {
+        self.hold(vector);
+        self.recent_outcomes.clear();
+    }
+
     fn book_outcome(&mut self, success: bool) {
         if self.recent_outcomes.len() >= KEEP_WINDOW {
             self.recent_outcomes.remove(0);
@@ -278,8 +284,7 @@ impl ModularLearning {
     /// it; in evaluation mode no episode releases it.
     pub fn freeze(&mut self, params: [f64; DMP_PARAMS]) {
         for s in std::iter::once(&mut self.state).chain(self.bins.iter_mut()) {
-            s.hold(params);
-            s.recent_outcomes.clear();
+            s.hold_new(params);
         }
     }
 
@@ -358,20 +363,19 @@ impl ModularLearning {
             if s.frozen.is_none() && self.share_vectors {
                 for (b, other) in self.bins.iter_mut().enumerate() {
                     if b != self.active_bin && other.frozen.is_none() {
-                        other.hold(*params);
+                        other.hold_new(*params);
                         other.frozen_successes = 0;
-                        other.recent_outcomes.clear();
                     }
                 }
             }
             if s.frozen.is_some() {
                 s.frozen_successes += 1;
+                s.hold(*params);
             } else {
                 s.frozen_successes = 1;
-                s.recent_outcomes.clear();
+                s.hold_new(*params);
             }
             s.book_outcome(true);
-            s.hold(*params);
         } else if let Some(vector) = s.frozen {
             s.failures += 1;
             s.book_outcome(false);
@@ -389,7 +393,6 @@ impl ModularLearning {
                 s.frozen = None;
                 s.failures = 0;
                 s.free_failures = 0;
-                s.recent_outcomes.clear();
                 s.bin_releases += 1;
                 self.releases += 1;
                 if self.elite_forget_released {
@@ -401,9 +404,8 @@ impl ModularLearning {
             if let Some((vector, successes)) = s.best
                 && s.free_failures >= self.recall
             {
-                s.hold(vector);
+                s.hold_new(vector);
                 s.frozen_successes = successes;
-                s.recent_outcomes.clear();
                 self.recalls += 1;
             }
         }
