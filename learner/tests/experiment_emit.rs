@@ -71,6 +71,7 @@ fn slurm_scripts_pass_bash_n_with_one_array_task_per_run() {
         ("fig7.toml", 30),
         ("ablations.toml", 24),
         ("ablations-15k.toml", 24),
+        ("ablations-20k.toml", 24),
         ("table1.toml", 25),
     ] {
         let script = emit(&["--spec", &spec(name), "--format", "slurm"]);
