@@ -541,6 +541,7 @@ fn start_focus_sends_training_starts_to_the_failing_group() {
         &shared::config::StartsConfig {
             focus: 1.0,
             window: 20,
+            stratified: false,
         },
         5,
     );
@@ -604,5 +605,49 @@ fn start_focus_sends_training_starts_to_the_failing_group() {
         env.start_weights().unwrap(),
         weights,
         "a training episode counts"
+    );
+}
+
+/// `[starts] stratified` through the real environment: uniform starts give the near groups (25-30
+/// of A2's 25-45 mm) about a quarter of the training episodes, stratified starts about half, and
+/// each stratified start lies in the group it was drawn for.
+#[test]
+fn stratified_starts_give_each_group_a_quarter_of_the_training_episodes() {
+    let near_share = |stratified: bool| {
+        let mut env = env_with("l-a2", Box::new(GoalAsSubgoal), 5);
+        if stratified {
+            env.set_start_focus(
+                &shared::config::StartsConfig {
+                    focus: 0.0,
+                    window: 20,
+                    stratified: true,
+                },
+                5,
+            );
+        }
+        let goal = env.sim().target_pose();
+        let mut obs = vec![0.0f32; OBSERVATION_DIM];
+        let mut near = 0;
+        let episodes = 160;
+        for i in 0..episodes {
+            env.reset(if i == 0 { Some(5) } else { None }, &mut obs)
+                .unwrap();
+            let g = env.start_group();
+            let distance_mm = 1e3 * env.sim().sensors().pose.distance(&goal);
+            if g <= 2 {
+                near += 1;
+                assert!(distance_mm < 30.5, "group {g} start at {distance_mm:.1} mm");
+            } else {
+                assert!(distance_mm > 29.5, "group {g} start at {distance_mm:.1} mm");
+            }
+        }
+        near as f64 / episodes as f64
+    };
+    let uniform = near_share(false);
+    let stratified = near_share(true);
+    assert!(uniform < 0.36, "uniform: near groups {uniform:.2}");
+    assert!(
+        (0.38..0.62).contains(&stratified),
+        "stratified: near groups {stratified:.2}"
     );
 }

@@ -54,6 +54,7 @@ impl GroupClassifier {
 #[derive(Debug, Clone)]
 pub struct StartFocus {
     focus: f64,
+    stratified: bool,
     window: usize,
     seed: u64,
     classifier: GroupClassifier,
@@ -76,6 +77,7 @@ impl StartFocus {
         let groups = classifier.groups().len();
         Self {
             focus: cfg.focus,
+            stratified: cfg.stratified,
             window: cfg.window.max(1) as usize,
             seed,
             classifier,
@@ -84,9 +86,9 @@ impl StartFocus {
         }
     }
 
-    /// True if it changes the starts at all (`focus > 0`).
+    /// True if it changes the starts at all (`focus > 0`, or `stratified`).
     pub fn is_on(&self) -> bool {
-        self.focus > 0.0
+        self.focus > 0.0 || self.stratified
     }
 
     /// The probability of each group for the next episode.
@@ -188,6 +190,7 @@ mod tests {
             &StartsConfig {
                 focus: f,
                 window: 10,
+                stratified: false,
             },
             &StartDistribution::default(),
             7,
@@ -226,6 +229,32 @@ mod tests {
             sf.record(3, false);
         }
         assert!(!sf.is_on());
+        let mut counts = [0usize; 4];
+        for e in 0..8000 {
+            counts[sf.choose(e)] += 1;
+        }
+        for c in counts {
+            assert!((c as f64 / 8000.0 - 0.25).abs() < 0.02, "{counts:?}");
+        }
+    }
+
+    #[test]
+    fn stratified_without_focus_picks_the_groups_alike_whatever_fails() {
+        let mut sf = StartFocus::new(
+            &StartsConfig {
+                focus: 0.0,
+                window: 10,
+                stratified: true,
+            },
+            &StartDistribution::default(),
+            7,
+        );
+        assert!(sf.is_on(), "stratified changes the starts");
+        for _ in 0..10 {
+            sf.record(0, false);
+            sf.record(3, true);
+        }
+        assert!(sf.weights().iter().all(|w| (w - 0.25).abs() < 1e-12));
         let mut counts = [0usize; 4];
         for e in 0..8000 {
             counts[sf.choose(e)] += 1;

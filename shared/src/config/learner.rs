@@ -111,8 +111,9 @@ pub struct LearnerConfig {
 /// `learner eval`'s four start-pose groups, with probability `(1 - focus) / 4 + focus * w_g /
 /// sum(w)`, where `w_g = (failures + 1) / (episodes + 2)` over the group's last `window` training
 /// episodes, then draws its pose uniformly in that group: the starts the policy fails get more
-/// of the episodes, and every group keeps at least `(1 - focus) / 4` of them. Evaluation and
-/// validation are not affected (they draw from every group alike).
+/// of the episodes, and every group keeps at least `(1 - focus) / 4` of them. `stratified = true`
+/// with `focus = 0` picks the groups alike (a quarter each, the evaluation's weights). Evaluation
+/// and validation are not affected (they draw from the whole distribution).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StartsConfig {
@@ -120,6 +121,11 @@ pub struct StartsConfig {
     pub focus: f64,
     /// Training episodes per group that its failure weight counts (the newest ones).
     pub window: u32,
+    /// Draw every training episode's start-pose group with the weight `learner eval` gives it (a
+    /// quarter each), then its pose uniformly inside the group, instead of drawing the pose
+    /// uniformly from the whole distribution (where the near groups, 5 of the 20 mm of the
+    /// distance range, get about a quarter of the episodes between them). `focus` mixes in on top.
+    pub stratified: bool,
 }
 
 impl Default for StartsConfig {
@@ -127,6 +133,7 @@ impl Default for StartsConfig {
         Self {
             focus: 0.0,
             window: 20,
+            stratified: false,
         }
     }
 }
