@@ -234,8 +234,8 @@ impl InsertionCore {
 
     /// See [`LocalInsertionEnv::set_start_focus`].
     pub(crate) fn set_start_focus(&mut self, cfg: &StartsConfig, seed: u64) {
-        self.start_focus = (cfg.focus > 0.0 || cfg.stratified)
-            .then(|| StartFocus::new(cfg, &self.task.start, seed));
+        self.start_focus =
+            Some(StartFocus::new(cfg, &self.task.start, seed)).filter(StartFocus::is_on);
     }
 
     /// Counts a new episode and returns its id (the controller's episode id).
