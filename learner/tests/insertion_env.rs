@@ -651,3 +651,87 @@ fn stratified_starts_give_each_group_a_quarter_of_the_training_episodes() {
         "stratified: near groups {stratified:.2}"
     );
 }
+
+/// Presses the part's stem down onto the top of A2's lip, 8 mm past its face, wherever it is.
+struct PressOnTheLip {
+    depth_m: f64,
+}
+
+impl SubgoalPolicy for PressOnTheLip {
+    fn name(&self) -> &str {
+        "press-on-the-lip"
+    }
+    fn uses_dmp_params(&self) -> bool {
+        false
+    }
+    fn begin_episode(&mut self, _: &Pose, _: &Pose, _: &[f64; DMP_PARAMS]) -> anyhow::Result<()> {
+        Ok(())
+    }
+    fn subgoal(&mut self, _pose: &Pose, goal: &Pose) -> Pose {
+        // l-a2.toml: the lip's face at x = 0.35 m, its top at z = 0.026 m.
+        Pose::new(
+            nalgebra::Vector3::new(0.358, 0.0, 0.026 - self.depth_m),
+            goal.orientation,
+        )
+    }
+}
+
+/// `[retreat]` through the real environment: the part pressed onto A2's lip stalls there; with
+/// the retreat on, the environment notices and, for `hold_steps`, hands the controller a subgoal
+/// above and behind the stalled TCP, then the IL agent's again. The same episodes without it
+/// never retreat and stay on the lip.
+#[test]
+fn a_stall_on_the_lip_gets_a_subgoal_that_backs_off() {
+    use shared::config::RetreatConfig;
+    let cfg = RetreatConfig {
+        after_steps: 10,
+        ..RetreatConfig::default()
+    };
+    let run = |retreat: bool, seed: u64| {
+        let mut env = env_with("l-a2", Box::new(PressOnTheLip { depth_m: 0.0005 }), seed);
+        if retreat {
+            env.set_retreat(&cfg);
+        }
+        // The lowest position gain: 0.5 mm into the lip presses about 23 N, a stall but not a
+        // collision (50 N).
+        let mut action = stiff_position_action(14);
+        action[6] = -1.0;
+        let mut obs = vec![0.0f32; OBSERVATION_DIM];
+        env.reset(Some(seed), &mut obs).unwrap();
+        // The subgoal's height above the TCP, mm, after each step.
+        let mut heights = Vec::new();
+        loop {
+            let t = env.step(&action, &mut obs).unwrap();
+            heights.push(env.step_state().subgoal_error[2] * 1e3);
+            if t.terminated || t.truncated {
+                break;
+            }
+        }
+        (*env.last_episode().unwrap(), heights)
+    };
+    for seed in 0..3 {
+        let (without, _) = run(false, seed);
+        let (with, heights) = run(true, seed);
+        eprintln!("seed {seed}: without {without:?}\n        with {with:?}");
+        assert_eq!(without.retreats, 0);
+        assert_eq!(without.end, EpisodeEnd::TimeLimit, "{without:?}");
+        assert!(
+            without.peak_force > cfg.force_n,
+            "the stall presses {} N",
+            without.peak_force
+        );
+        assert_eq!(with.retreats, cfg.max_per_episode, "{with:?}");
+        // Every retreat holds its subgoal above the TCP (3 mm up at the stall); the IL agent's
+        // subgoal on the lip's top is below it.
+        let lifted = heights.iter().filter(|&&h| h > 1.0).count();
+        assert!(
+            lifted >= (cfg.hold_steps * cfg.max_per_episode) as usize,
+            "seed {seed}: {lifted} steps had the subgoal more than 1 mm above the TCP"
+        );
+        let without_lifts = run(false, seed).1.iter().filter(|&&h| h > 1.0).count();
+        assert!(
+            without_lifts < lifted / 2,
+            "without the retreat {without_lifts} steps had the subgoal above the TCP"
+        );
+    }
+}

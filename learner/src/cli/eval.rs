@@ -44,6 +44,11 @@ pub struct EvalArgs {
     /// as they are (docs/learning.md, "The IL agent").
     #[arg(long, value_name = "DEG")]
     pub max_subgoal_rotation_deg: Option<f64>,
+    /// Back off a stall in contact after this many stalled steps (0: never) in place of the
+    /// run's `retreat.after_steps`; the retreat's other settings stay the run's
+    /// (docs/learning.md, "Stall retreat").
+    #[arg(long, value_name = "STEPS")]
+    pub retreat_after_steps: Option<u32>,
     /// Markdown output; default `<run>/eval.md`.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -134,6 +139,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             nominal: args.nominal,
             dmp: args.dmp.map(|d| d.0),
             max_subgoal_rotation_deg: args.max_subgoal_rotation_deg,
+            retreat_after_steps: args.retreat_after_steps,
         },
         trace.as_mut(),
     )?;

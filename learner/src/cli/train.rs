@@ -338,6 +338,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "best_validation_success_rate": best.best().filter(|_| validated).map(|(_, rate)| rate),
         "validation_checks": validation.as_ref().map(|v| v.rows().len()),
         "training_by_start_group": by_start_group(&run.rows, 100),
+        "stall_retreats": {
+            "episodes": run.rows.iter().filter(|r| r.retreats.is_some_and(|n| n > 0)).count(),
+            "retreats": run.rows.iter().filter_map(|r| r.retreats).sum::<u32>(),
+        },
         "algorithm1": {
             "releases": trainer.env.modular().releases(),
             "recalls": trainer.env.modular().recalls(),

@@ -133,6 +133,7 @@ fn build_env_with(
         cfg.seed,
     )?;
     env.set_start_focus(&cfg.starts, cfg.seed);
+    env.set_retreat(&cfg.retreat);
     Ok(env)
 }
 
@@ -164,6 +165,7 @@ pub fn build_insertion_env(
                 cfg.seed,
             )?;
             env.set_start_focus(&cfg.starts, cfg.seed);
+            env.set_retreat(&cfg.retreat);
             Ok(InsertionEnv::Ipc(Box::new(env)))
         }
     }

@@ -35,6 +35,7 @@
 
 use super::ipc_env::IpcInsertionEnv;
 use super::modular::{DMP_PARAMS, ModularLearning, pitch_bin};
+use super::retreat::StallRetreat;
 use super::reward::{Outcome, RewardTerms, reward};
 use super::starts::{GroupClassifier, StartFocus, StartFocusState};
 use super::subgoal::SubgoalPolicy;
@@ -42,7 +43,9 @@ use crate::env::{BoxSpec, EnvError, Environment, Transition, check_shapes};
 use controller_rt::Controller;
 use controller_rt::sim_backend::SimRobot;
 use shared::Pose;
-use shared::config::{ControllerConfig, RewardConfig, StartDistribution, StartsConfig, TaskConfig};
+use shared::config::{
+    ControllerConfig, RetreatConfig, RewardConfig, StartDistribution, StartsConfig, TaskConfig,
+};
 use shared::messages::{
     Action, CONTROLLER_ACTION_DIM, FaultCode, Observation, ReplyCode, WRENCH_HISTORY_LEN,
 };
@@ -86,6 +89,8 @@ pub struct EpisodeSummary {
     /// The `learner eval` start-pose group (1-4) of the episode's start, among the groups of the
     /// task's start distribution as the environment was built.
     pub start_group: u32,
+    /// Stall retreats the episode made (`[retreat]`; 0 when it is off).
+    pub retreats: u32,
 }
 
 /// The state after the last step in physical units (base frame), for evaluation traces.
@@ -150,6 +155,8 @@ pub(crate) struct InsertionCore {
     start_focus: Option<StartFocus>,
     /// The group (from 0) of the current episode's start.
     episode_group: usize,
+    /// `[retreat]`: backing off a stall in contact.
+    retreat: Option<StallRetreat>,
 }
 
 /// Snapshot formats the environments write; either restores into either (the state is the
@@ -175,6 +182,7 @@ impl InsertionCore {
             start_groups: GroupClassifier::new(&task.start),
             start_focus: None,
             episode_group: 0,
+            retreat: None,
             obs_spec: BoxSpec::new(vec![-10.0; OBSERVATION_DIM], vec![10.0; OBSERVATION_DIM]),
             act_spec: BoxSpec::new(vec![-1.0; act_dim], vec![1.0; act_dim]),
             task,
@@ -238,6 +246,11 @@ impl InsertionCore {
             Some(StartFocus::new(cfg, &self.task.start, seed)).filter(StartFocus::is_on);
     }
 
+    /// See [`LocalInsertionEnv::set_retreat`].
+    pub(crate) fn set_retreat(&mut self, cfg: &RetreatConfig) {
+        self.retreat = StallRetreat::new(cfg);
+    }
+
     /// Counts a new episode and returns its id (the controller's episode id).
     pub(crate) fn next_episode(&mut self) -> u64 {
         self.episode += 1;
@@ -258,6 +271,9 @@ impl InsertionCore {
         self.closest_m = f64::INFINITY;
         self.running = true;
         self.last_summary = None;
+        if let Some(r) = &mut self.retreat {
+            r.begin_episode();
+        }
         let [lo, hi] = self.bin_pitch_range_deg;
         let pitch_deg = start.angle_to(&self.goal).to_degrees();
         self.episode_group = self.start_groups.group_of(start, &self.goal);
@@ -373,9 +389,16 @@ impl InsertionCore {
                 peak_force: self.peak_force,
                 final_distance: pose.distance(&self.goal),
                 start_group: self.episode_group as u32 + 1,
+                retreats: self.retreat.as_ref().map_or(0, StallRetreat::retreats),
             });
         } else {
             self.subgoal = self.subgoals.subgoal(&pose, &self.goal);
+            if let Some(r) = &mut self.retreat {
+                let force = nalgebra::Vector3::from_column_slice(&o.wrench[..3]).norm();
+                if let Some(backed_off) = r.subgoal(&pose, &self.goal, force) {
+                    self.subgoal = backed_off;
+                }
+            }
         }
         self.write_observation(obs);
         let t = Transition {
@@ -630,6 +653,12 @@ impl LocalInsertionEnv {
         self.core.set_start_focus(cfg, seed);
     }
 
+    /// Backs the part off a stall in contact (`[retreat]`; `after_steps = 0` turns it off), in
+    /// every episode from the next one on.
+    pub fn set_retreat(&mut self, cfg: &RetreatConfig) {
+        self.core.set_retreat(cfg);
+    }
+
     /// The probability of each start-pose group for the next training episode, if `[starts]
     /// focus` is on.
     pub fn start_weights(&self) -> Option<Vec<f64>> {
@@ -807,6 +836,10 @@ impl InsertionEnv {
     /// See [`LocalInsertionEnv::set_start_focus`].
     pub fn set_start_focus(&mut self, cfg: &StartsConfig, seed: u64) {
         both!(self, e => e.set_start_focus(cfg, seed))
+    }
+    /// See [`LocalInsertionEnv::set_retreat`].
+    pub fn set_retreat(&mut self, cfg: &RetreatConfig) {
+        both!(self, e => e.set_retreat(cfg))
     }
     /// See [`LocalInsertionEnv::start_weights`].
     pub fn start_weights(&self) -> Option<Vec<f64>> {

@@ -96,6 +96,8 @@ pub struct GroupResult {
     pub collisions: u32,
     /// Mean episode length (RL steps, 20 Hz) of the successful trials; `None` if none succeeded.
     pub mean_success_steps: Option<f64>,
+    /// Stall retreats over the group's trials (`[retreat]`; 0 when it is off).
+    pub retreats: u32,
 }
 
 impl GroupResult {
@@ -144,7 +146,7 @@ pub fn evaluate_groups(
     let outcome = (|| -> anyhow::Result<()> {
         for (g, group) in start_groups(&original).into_iter().enumerate() {
             env.set_start_distribution(group.restrict(&original));
-            let (mut successes, mut collisions, mut steps) = (0u32, 0u32, 0u64);
+            let (mut successes, mut collisions, mut steps, mut retreats) = (0u32, 0u32, 0u64, 0);
             for k in 0..trials {
                 let trial_seed = seed.wrapping_add(g as u64 * u64::from(trials) + u64::from(k));
                 env.reset(Some(trial_seed), &mut obs)
@@ -188,6 +190,7 @@ pub fn evaluate_groups(
                 let summary = env
                     .last_episode()
                     .context("episode ended without a summary")?;
+                retreats += summary.retreats;
                 match summary.end {
                     EpisodeEnd::Success => {
                         successes += 1;
@@ -203,6 +206,7 @@ pub fn evaluate_groups(
                 successes,
                 collisions,
                 mean_success_steps: (successes > 0).then(|| steps as f64 / f64::from(successes)),
+                retreats,
             });
         }
         Ok(())
@@ -246,6 +250,9 @@ pub struct EvalActor {
     /// This bound on the subgoal's rotation (deg, 0: none) in place of the run's
     /// `hgcil.max_subgoal_rotation_deg`; the IL agent's skill policies stay the run's.
     pub max_subgoal_rotation_deg: Option<f64>,
+    /// This `retreat.after_steps` (0: no stall retreat) in place of the run's; the retreat's
+    /// other settings stay the run's.
+    pub retreat_after_steps: Option<u32>,
 }
 
 fn format_vector(p: &[f64]) -> String {
@@ -279,6 +286,10 @@ pub struct EvalReport {
     /// run trained with.
     pub max_subgoal_rotation_deg: f64,
     pub trained_max_subgoal_rotation_deg: f64,
+    /// `retreat.after_steps` of the trials (0: no stall retreat), and the one the run trained
+    /// with.
+    pub retreat_after_steps: u32,
+    pub trained_retreat_after_steps: u32,
     pub groups: Vec<GroupResult>,
 }
 
@@ -339,10 +350,31 @@ impl EvalReport {
         } else {
             String::new()
         };
+        let retreat_name = |after: u32| {
+            if after > 0 {
+                format!("after {after} stalled steps")
+            } else {
+                "off".to_owned()
+            }
+        };
+        let retreat = if self.retreat_after_steps != self.trained_retreat_after_steps {
+            format!(
+                "; stall retreat: {} (trained with it {})",
+                retreat_name(self.retreat_after_steps),
+                retreat_name(self.trained_retreat_after_steps)
+            )
+        } else if self.retreat_after_steps > 0 {
+            format!(
+                "; stall retreat: {}",
+                retreat_name(self.retreat_after_steps)
+            )
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             s,
             "Checkpoint `{}` ({} training steps{}); {actor}, {} trials per start-pose \
-             group, seed {}; DMP parameters: {dmp}{rotation}.\n",
+             group, seed {}; DMP parameters: {dmp}{rotation}{retreat}.\n",
             self.checkpoint.display(),
             self.checkpoint_steps,
             if self.checkpoint_is_best && self.best_by_validation {
@@ -389,6 +421,14 @@ impl EvalReport {
             f64::from(successes) / f64::from(trials.max(1)),
             steps((successes > 0).then(|| step_sum / f64::from(successes)))
         );
+        if self.retreat_after_steps > 0 {
+            let each: Vec<String> = self.groups.iter().map(|r| r.retreats.to_string()).collect();
+            let _ = writeln!(
+                s,
+                "\nStall retreats per group (all trials): {}.",
+                each.join(" / ")
+            );
+        }
         s
     }
 }
@@ -470,6 +510,10 @@ pub fn evaluate_run(
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
     let mut cfg = shared::config::load_run_config(run.join("config.toml"))?;
     let trained_max_subgoal_rotation_deg = cfg.hgcil.max_subgoal_rotation_deg;
+    let trained_retreat_after_steps = cfg.retreat.after_steps;
+    if let Some(after) = actor.retreat_after_steps {
+        cfg.retreat.after_steps = after;
+    }
     if let Some(deg) = actor.max_subgoal_rotation_deg {
         anyhow::ensure!(
             deg.is_finite() && (0.0..=180.0).contains(&deg),
@@ -545,6 +589,8 @@ pub fn evaluate_run(
         dmp,
         max_subgoal_rotation_deg: cfg.hgcil.max_subgoal_rotation_deg,
         trained_max_subgoal_rotation_deg,
+        retreat_after_steps: cfg.retreat.after_steps,
+        trained_retreat_after_steps,
         groups,
     })
 }

@@ -197,6 +197,11 @@ impl IpcInsertionEnv {
         self.core.set_start_focus(cfg, seed);
     }
 
+    /// See [`super::env::LocalInsertionEnv::set_retreat`].
+    pub fn set_retreat(&mut self, cfg: &shared::config::RetreatConfig) {
+        self.core.set_retreat(cfg);
+    }
+
     /// See [`super::env::LocalInsertionEnv::start_weights`].
     pub fn start_weights(&self) -> Option<Vec<f64>> {
         self.core.start_weights()

@@ -11,6 +11,7 @@ pub mod il_agent;
 pub mod ipc_env;
 pub mod metrics;
 pub mod modular;
+pub(crate) mod retreat;
 pub mod reward;
 pub mod run;
 pub mod starts;

@@ -79,6 +79,10 @@ pub struct EpisodeRow {
     /// before the column existed).
     #[serde(default)]
     pub start_group: Option<u32>,
+    /// Stall retreats the episode made (`[retreat]`; empty in logs written before the column
+    /// existed).
+    #[serde(default)]
+    pub retreats: Option<u32>,
 }
 
 impl EpisodeRow {
@@ -296,6 +300,7 @@ impl RunDir {
                 "q_value",
                 "prior_deviation",
                 "start_group",
+                "retreats",
             ],
             &self.rows,
         )
@@ -339,6 +344,7 @@ impl RunDir {
             q_value: updates.map(|u| u.q_pi),
             prior_deviation: updates.map(|u| u.prior_deviation),
             start_group: Some(summary.start_group),
+            retreats: Some(summary.retreats),
         };
         let path = self.root.join("episodes.csv");
         let mut file = std::fs::OpenOptions::new()

@@ -296,6 +296,7 @@ mod tests {
             successes,
             collisions,
             mean_success_steps: None,
+            retreats: 0,
         };
         let groups = [group(5, 0), group(3, 2), group(4, 1), group(0, 5)];
         let r = summarise(&row(40, 0.8), &groups, 1.5);

@@ -104,6 +104,72 @@ pub struct LearnerConfig {
     /// Where training episodes start: the task's start distribution as the paper samples it
     /// (uniform), or weighted toward the start-pose groups the policy fails (`focus`).
     pub starts: StartsConfig,
+    /// Backing off when the part is stalled in contact away from the goal (off by default).
+    pub retreat: RetreatConfig,
+}
+
+/// The stall retreat (not in the paper; docs/learning.md, "Stall retreat"). The part is
+/// *stalled* at a step when the contact force is above `force_n`, its distance to the goal
+/// has shrunk by less than `progress_mm` over the last `window_steps` steps, and the TCP is more
+/// than `min_height_mm` above the goal (base z: a stall down in the slot is the last slide or
+/// press of the insertion, which backing off only starts over). After
+/// `after_steps` stalled steps in a row, the subgoal is the stalled pose raised by `lift_mm`
+/// (base z) and moved `back_mm` horizontally away from the goal, for `hold_steps` steps; then
+/// the IL agent's subgoal takes over again, and the stall count starts afresh. At most
+/// `max_per_episode` retreats per episode. Training, validation and evaluation episodes alike;
+/// SAC acts on top of the retreat's subgoal as on the IL agent's. `after_steps = 0` (the default)
+/// turns it off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RetreatConfig {
+    /// Stalled steps in a row before a retreat (0: never).
+    pub after_steps: u32,
+    /// Contact force (norm of the measured force) above which a step may be stalled, N.
+    pub force_n: f64,
+    /// Progress toward the goal below which a step is stalled, mm over `window_steps`.
+    pub progress_mm: f64,
+    /// Steps the progress is measured over.
+    pub window_steps: u32,
+    /// Height of the TCP above the goal (base z) below which no step is stalled, mm.
+    pub min_height_mm: f64,
+    /// Height of the retreat's subgoal above the stalled pose, mm (base z).
+    pub lift_mm: f64,
+    /// Horizontal distance of the retreat's subgoal from the stalled pose, away from the goal, mm.
+    pub back_mm: f64,
+    /// Steps the retreat's subgoal is held.
+    pub hold_steps: u32,
+    /// Retreats an episode may make.
+    pub max_per_episode: u32,
+}
+
+impl Default for RetreatConfig {
+    fn default() -> Self {
+        Self {
+            after_steps: 0,
+            force_n: 20.0,
+            progress_mm: 0.3,
+            window_steps: 10,
+            min_height_mm: 5.0,
+            lift_mm: 3.0,
+            back_mm: 4.0,
+            hold_steps: 10,
+            max_per_episode: 3,
+        }
+    }
+}
+
+impl Validate for RetreatConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.int_range("after_steps", self.after_steps.into(), 0, 100_000);
+        v.range("force_n", self.force_n, 0.0, 1e4);
+        v.range("progress_mm", self.progress_mm, 0.0, 100.0);
+        v.int_range("window_steps", self.window_steps.into(), 1, 1000);
+        v.range("min_height_mm", self.min_height_mm, -1000.0, 1000.0);
+        v.range("lift_mm", self.lift_mm, 0.0, 100.0);
+        v.range("back_mm", self.back_mm, 0.0, 100.0);
+        v.int_range("hold_steps", self.hold_steps.into(), 1, 1000);
+        v.int_range("max_per_episode", self.max_per_episode.into(), 1, 1000);
+    }
 }
 
 /// How training episodes draw their start poses. The paper draws them uniformly from the task's
@@ -668,6 +734,7 @@ impl Default for LearnerConfig {
             ipc: IpcConfig::default(),
             validation: ValidationConfig::default(),
             starts: StartsConfig::default(),
+            retreat: RetreatConfig::default(),
         }
     }
 }
@@ -804,6 +871,7 @@ impl Validate for LearnerConfig {
         v.nested("ipc", &self.ipc);
         v.nested("validation", &self.validation);
         v.nested("starts", &self.starts);
+        v.nested("retreat", &self.retreat);
     }
 }
 

@@ -259,11 +259,16 @@ fn a_run_config_without_the_rotation_bound_trained_without_one() {
     );
     let run = load_run_config(&legacy).unwrap();
     assert_eq!(run.hgcil.max_subgoal_rotation_deg, 0.0);
+    assert_eq!(
+        run.retreat.after_steps, 0,
+        "no stall retreat before [retreat] existed"
+    );
     assert_eq!((run.task.as_str(), run.hgcil.ensemble), ("l-a4", 5));
     // What `learner train` writes names the key, so a run keeps its bound.
     let written = dir.path().join("config.toml");
     let mut bounded = LearnerConfig::default();
     bounded.hgcil.max_subgoal_rotation_deg = 3.0;
+    bounded.retreat.after_steps = 15;
     std::fs::write(&written, toml::to_string(&bounded).unwrap()).unwrap();
     assert_eq!(load_run_config(&written).unwrap(), bounded);
     std::fs::write(
