@@ -132,6 +132,19 @@ fn shipped_configs_parse() {
         let loaded = load::<LearnerConfig>(keep.join(file)).unwrap();
         assert_eq!(loaded, keeping(without.clone()), "{file}");
     }
+    // The stall-retreat runs: the same two with `retreat.after_steps = 20`.
+    let retreating = |mut c: LearnerConfig| {
+        c.retreat.after_steps = 20;
+        c
+    };
+    let retreat = crate::workspace_root().join("docs/results/retreat");
+    for (file, without) in [
+        ("a3-retreat.toml", &stochastic_checks),
+        ("a2-retreat.toml", &a2_bounded),
+    ] {
+        let loaded = load::<LearnerConfig>(retreat.join(file)).unwrap();
+        assert_eq!(loaded, retreating(without.clone()), "{file}");
+    }
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
     // no bound on the subgoal's rotation, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
@@ -259,10 +272,6 @@ fn a_run_config_without_the_rotation_bound_trained_without_one() {
     );
     let run = load_run_config(&legacy).unwrap();
     assert_eq!(run.hgcil.max_subgoal_rotation_deg, 0.0);
-    assert_eq!(
-        run.retreat.after_steps, 0,
-        "no stall retreat before [retreat] existed"
-    );
     assert_eq!((run.task.as_str(), run.hgcil.ensemble), ("l-a4", 5));
     // What `learner train` writes names the key, so a run keeps its bound.
     let written = dir.path().join("config.toml");
