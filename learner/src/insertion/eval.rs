@@ -255,6 +255,23 @@ pub struct EvalActor {
     pub retreat_after_steps: Option<u32>,
 }
 
+/// `; label: setting` for a setting of the evaluation (`None`: off), with the one the run
+/// trained with where they differ; nothing where both are off.
+fn setting_note(label: &str, [now, trained]: [Option<String>; 2]) -> String {
+    let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "none".to_owned());
+    if now != trained {
+        format!(
+            "; {label}: {} (trained with {})",
+            name(&now),
+            name(&trained)
+        )
+    } else if now.is_some() {
+        format!("; {label}: {}", name(&now))
+    } else {
+        String::new()
+    }
+}
+
 fn format_vector(p: &[f64]) -> String {
     p.iter()
         .map(|v| format!("{v:.3}"))
@@ -329,48 +346,19 @@ impl EvalReport {
         } else {
             format!("{} policy", self.policy.name())
         };
-        let bound = |deg: f64| {
-            if deg > 0.0 {
-                format!("{deg} deg")
-            } else {
-                "none".to_owned()
-            }
-        };
-        let rotation = if self.max_subgoal_rotation_deg != self.trained_max_subgoal_rotation_deg {
-            format!(
-                "; subgoal rotation bound: {} (trained with {})",
-                bound(self.max_subgoal_rotation_deg),
-                bound(self.trained_max_subgoal_rotation_deg)
-            )
-        } else if self.max_subgoal_rotation_deg > 0.0 {
-            format!(
-                "; subgoal rotation bound: {}",
-                bound(self.max_subgoal_rotation_deg)
-            )
-        } else {
-            String::new()
-        };
-        let retreat_name = |after: u32| {
-            if after > 0 {
-                format!("after {after} stalled steps")
-            } else {
-                "off".to_owned()
-            }
-        };
-        let retreat = if self.retreat_after_steps != self.trained_retreat_after_steps {
-            format!(
-                "; stall retreat: {} (trained with it {})",
-                retreat_name(self.retreat_after_steps),
-                retreat_name(self.trained_retreat_after_steps)
-            )
-        } else if self.retreat_after_steps > 0 {
-            format!(
-                "; stall retreat: {}",
-                retreat_name(self.retreat_after_steps)
-            )
-        } else {
-            String::new()
-        };
+        let rotation = setting_note(
+            "subgoal rotation bound",
+            [
+                self.max_subgoal_rotation_deg,
+                self.trained_max_subgoal_rotation_deg,
+            ]
+            .map(|deg| (deg > 0.0).then(|| format!("{deg} deg"))),
+        );
+        let retreat = setting_note(
+            "stall retreat",
+            [self.retreat_after_steps, self.trained_retreat_after_steps]
+                .map(|after| (after > 0).then(|| format!("after {after} stalled steps"))),
+        );
         let _ = writeln!(
             s,
             "Checkpoint `{}` ({} training steps{}); {actor}, {} trials per start-pose \
