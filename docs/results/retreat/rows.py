@@ -9,51 +9,30 @@ train` and `learner eval` write (episodes.csv, summary.json, validation.csv, eva
 <run>.episodes.csv and so on (eval-best.md: `learner eval --run DIR`, the run's own retreat
 setting).
 """
-import csv
-import json
 import os
-import re
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "stratified"))
+from rows import run_facts  # noqa: E402  (the stratified table's reading of a run)
 
 
-def evaluated(md):
-    if not os.path.exists(md):
-        return None
-    groups, total, retreats = [], None, "-"
-    for line in open(md):
-        m = re.match(r"\| ([1-4]) \|.*?\| \d+ \| ([0-9.]+) \|", line)
-        if m:
-            groups.append(float(m.group(2)))
-        if line.startswith("| all"):
-            total = float(line.split("|")[5])
-        if line.startswith("Stall retreats per group"):
-            retreats = line.split(":")[1].strip().rstrip(".")
-    return total, groups, retreats
+def retreats_at_evaluation(md):
+    if os.path.exists(md):
+        for line in open(md):
+            if line.startswith("Stall retreats per group"):
+                return line.split(":")[1].strip().rstrip(".")
+    return "-"
 
 
 def row(kind, prefix):
-    if not os.path.exists(prefix + ".summary.json"):
+    f = run_facts(prefix)
+    if f is None:
         return None
-    summary = json.load(open(prefix + ".summary.json"))
-    episodes = list(csv.DictReader(open(prefix + ".episodes.csv")))
-    insertions = sum(e["outcome"] == "success" for e in episodes)
-    checks = list(csv.DictReader(open(prefix + ".validation.csv"))) if os.path.exists(prefix + ".validation.csv") else []
-    bests = [c for c in checks if c["best"] == "true"]
-    best = (
-        "%s; %s of 80 (%s)" % (bests[-1]["end_step"], bests[-1]["successes"], ", ".join(bests[-1]["group_%d" % g] for g in range(1, 5)))
-        if bests
-        else "none"
-    )
-    ev = evaluated(prefix + ".eval-best.md")
-    ev_text = "%.2f (%s)" % (ev[0], ", ".join("%.2f" % x for x in ev[1])) if ev else "-"
-    every = "yes" if ev and min(ev[1]) >= 0.9 else "no"
-    converge = summary["steps_to_converge"]
     return "| %s | %d | %s | %d | %.1f %% | %.1f %% | %s | %s | %s | %s |" % (
-        kind, summary["seed"], "{:,}".format(converge) if converge else "not", summary["episodes"],
-        100.0 * insertions / len(episodes), summary["collision_percentage"], best, ev_text, every,
-        ev[2] if ev else "-",
+        kind, f["summary"]["seed"], f["converge"], f["summary"]["episodes"], f["insertions_pct"],
+        f["summary"]["collision_percentage"], f["best"], f["evaluated"], f["every"],
+        retreats_at_evaluation(prefix + ".eval-best.md"),
     )
 
 

@@ -31,12 +31,13 @@ def evaluated(md):
     return total, groups
 
 
-def row(kind, prefix):
+def run_facts(prefix):
+    """What the tables of this folder and ../retreat/ say of one run (None if it has no summary):
+    its summary, episodes, insertion share, best check, evaluation and whether every group made it."""
     if not os.path.exists(prefix + ".summary.json"):
         return None
     summary = json.load(open(prefix + ".summary.json"))
     episodes = list(csv.DictReader(open(prefix + ".episodes.csv")))
-    per_group = Counter(e["start_group"] for e in episodes)
     insertions = sum(e["outcome"] == "success" for e in episodes)
     checks = list(csv.DictReader(open(prefix + ".validation.csv"))) if os.path.exists(prefix + ".validation.csv") else []
     bests = [c for c in checks if c["best"] == "true"]
@@ -46,13 +47,27 @@ def row(kind, prefix):
         else "none"
     )
     ev = evaluated(prefix + ".eval-best.md")
-    ev_text = "%.2f (%s)" % (ev[0], ", ".join("%.2f" % x for x in ev[1])) if ev else "-"
-    every = "yes" if ev and min(ev[1]) >= 0.9 else "no"
     converge = summary["steps_to_converge"]
+    return {
+        "summary": summary,
+        "episodes": episodes,
+        "converge": "{:,}".format(converge) if converge else "not",
+        "insertions_pct": 100.0 * insertions / len(episodes),
+        "best": best,
+        "evaluated": "%.2f (%s)" % (ev[0], ", ".join("%.2f" % x for x in ev[1])) if ev else "-",
+        "every": "yes" if ev and min(ev[1]) >= 0.9 else "no",
+    }
+
+
+def row(kind, prefix):
+    f = run_facts(prefix)
+    if f is None:
+        return None
+    per_group = Counter(e["start_group"] for e in f["episodes"])
     return "| %s | %d | %s | %d (%s) | %.1f %% | %.1f %% | %s | %s | %s |" % (
-        kind, summary["seed"], "{:,}".format(converge) if converge else "not", summary["episodes"],
-        ", ".join(str(per_group[str(g)]) for g in range(1, 5)), 100.0 * insertions / len(episodes),
-        summary["collision_percentage"], best, ev_text, every,
+        kind, f["summary"]["seed"], f["converge"], f["summary"]["episodes"],
+        ", ".join(str(per_group[str(g)]) for g in range(1, 5)), f["insertions_pct"],
+        f["summary"]["collision_percentage"], f["best"], f["evaluated"], f["every"],
     )
 
 
