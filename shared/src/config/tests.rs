@@ -253,6 +253,15 @@ fn shipped_configs_parse() {
     let one_state = load::<LearnerConfig>(results.join("plug-one-state.toml")).unwrap();
     expected.modular.pitch_bins = 1;
     assert_eq!(one_state, expected);
+    // The stall-retreat runs of A4, USB and the plug: their task's config with the retreat.
+    for (file, without) in [
+        ("a4-retreat.toml", &a4),
+        ("usb-retreat.toml", &usb),
+        ("plug-retreat.toml", &plug),
+    ] {
+        let loaded = load::<LearnerConfig>(retreat.join(file)).unwrap();
+        assert_eq!(loaded, retreating(without.clone()), "{file}");
+    }
 }
 
 /// A run's config.toml without `hgcil.max_subgoal_rotation_deg` predates the key: the run
