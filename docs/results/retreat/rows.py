@@ -1,13 +1,16 @@
 """Training with and without the stall retreat, one row per run (docs/RESULTS.md, "A stall
 retreat"):
 
-    python3 docs/results/retreat/rows.py a2      # or a3
+    python3 docs/results/retreat/rows.py a2      # or a3, a4, usb, plug
 
-Reads the runs without it from ../subgoal-rotation/ (the runs of "The bound on the subgoal's
-rotation as the default") and those with it from this folder; the run files are those `learner
-train` and `learner eval` write (episodes.csv, summary.json, validation.csv, eval.md), renamed
-<run>.episodes.csv and so on (eval-best.md: `learner eval --run DIR`, the run's own retreat
-setting).
+Reads the runs with it from this folder and those without it from where their task's config last
+ran: A2, A3, A4 and USB from ../subgoal-rotation/ (the runs of "The bound on the subgoal's rotation
+as the default" and of A4's and USB's sections on the bound), the plug from ../usb-plug/
+(configs/learner-plug.toml: plug-val80-s1 and -s4 with its 80 validation episodes, the other seeds
+plug-mean with 20; plug-val80-s1 is plug-mean-s1's training validated again, so its episodes are
+plug-mean-s1's). The run files are those `learner train` and `learner eval` write (episodes.csv,
+summary.json, validation.csv, eval.md), renamed <run>.episodes.csv and so on (eval-best.md:
+`learner eval --run DIR`, the run's own retreat setting).
 """
 import os
 import sys
@@ -25,8 +28,21 @@ def retreats_at_evaluation(md):
     return "-"
 
 
-def row(kind, prefix):
-    f = run_facts(prefix)
+def without_retreat(task, seed):
+    """The run without the retreat for a task and seed: (prefix, prefix of its episodes)."""
+    if task != "plug":
+        prefix = os.path.join(HERE, "..", "subgoal-rotation", "%s-cap5-s%d" % (task, seed))
+        return prefix, prefix
+    plug = os.path.join(HERE, "..", "usb-plug")
+    mean = os.path.join(plug, "plug-mean-s%d" % seed)
+    val80 = os.path.join(plug, "plug-val80-s%d" % seed)
+    if os.path.exists(val80 + ".summary.json"):
+        return val80, (val80 if os.path.exists(val80 + ".episodes.csv") else mean)
+    return mean, mean
+
+
+def row(kind, prefix, episodes_of=None):
+    f = run_facts(prefix, episodes_of)
     if f is None:
         return None
     return "| %s | %d | %s | %d | %.1f %% | %.1f %% | %s | %s | %s | %s |" % (
@@ -40,12 +56,10 @@ def main():
     task = sys.argv[1] if len(sys.argv) > 1 else "a2"
     print("| retreat | seed | steps to 0.9 | episodes | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 | retreats at evaluation (groups 1-4) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for seed in range(5):
-        for kind, prefix in (
-            ("off", os.path.join(HERE, "..", "subgoal-rotation", "%s-cap5-s%d" % (task, seed))),
-            ("on", os.path.join(HERE, "%s-retreat-s%d" % (task, seed))),
-        ):
-            r = row(kind, prefix)
+    for seed in range(6 if task == "plug" else 5):
+        off, off_episodes = without_retreat(task, seed)
+        on = os.path.join(HERE, "%s-retreat-s%d" % (task, seed))
+        for r in (row("off", off, off_episodes), row("on", on)):
             if r:
                 print(r)
 

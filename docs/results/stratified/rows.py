@@ -31,18 +31,20 @@ def evaluated(md):
     return total, groups
 
 
-def run_facts(prefix):
+def run_facts(prefix, episodes_of=None):
     """What the tables of this folder and ../retreat/ say of one run (None if it has no summary):
-    its summary, episodes, insertion share, best check, evaluation and whether every group made it."""
+    its summary, episodes, insertion share, best check, evaluation and whether every group made it.
+    `episodes_of` names another run's files for episodes.csv where this run's training was the
+    same (a rerun that only validated differently)."""
     if not os.path.exists(prefix + ".summary.json"):
         return None
     summary = json.load(open(prefix + ".summary.json"))
-    episodes = list(csv.DictReader(open(prefix + ".episodes.csv")))
+    episodes = list(csv.DictReader(open((episodes_of or prefix) + ".episodes.csv")))
     insertions = sum(e["outcome"] == "success" for e in episodes)
     checks = list(csv.DictReader(open(prefix + ".validation.csv"))) if os.path.exists(prefix + ".validation.csv") else []
     bests = [c for c in checks if c["best"] == "true"]
     best = (
-        "%s; %s of 80 (%s)" % (bests[-1]["end_step"], bests[-1]["successes"], ", ".join(bests[-1]["group_%d" % g] for g in range(1, 5)))
+        "%s; %s of %s (%s)" % (bests[-1]["end_step"], bests[-1]["successes"], bests[-1]["trials"], ", ".join(bests[-1]["group_%d" % g] for g in range(1, 5)))
         if bests
         else "none"
     )
