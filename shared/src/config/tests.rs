@@ -125,26 +125,28 @@ fn shipped_configs_parse() {
         c
     };
     let keep = crate::workspace_root().join("docs/results/keep");
-    for (file, without) in [
-        ("a3-keep.toml", &stochastic_checks),
-        ("a2-keep.toml", &a2_bounded),
-    ] {
-        let loaded = load::<LearnerConfig>(keep.join(file)).unwrap();
-        assert_eq!(loaded, keeping(without.clone()), "{file}");
-    }
+    assert_variants(
+        &keep,
+        keeping,
+        &[
+            ("a3-keep.toml", &stochastic_checks),
+            ("a2-keep.toml", &a2_bounded),
+        ],
+    );
     // The stall-retreat runs: the same two with `retreat.after_steps = 20`.
     let retreating = |mut c: LearnerConfig| {
         c.retreat.after_steps = 20;
         c
     };
     let retreat = crate::workspace_root().join("docs/results/retreat");
-    for (file, without) in [
-        ("a3-retreat.toml", &stochastic_checks),
-        ("a2-retreat.toml", &a2_bounded),
-    ] {
-        let loaded = load::<LearnerConfig>(retreat.join(file)).unwrap();
-        assert_eq!(loaded, retreating(without.clone()), "{file}");
-    }
+    assert_variants(
+        &retreat,
+        retreating,
+        &[
+            ("a3-retreat.toml", &stochastic_checks),
+            ("a2-retreat.toml", &a2_bounded),
+        ],
+    );
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
     // no bound on the subgoal's rotation, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
@@ -254,13 +256,27 @@ fn shipped_configs_parse() {
     expected.modular.pitch_bins = 1;
     assert_eq!(one_state, expected);
     // The stall-retreat runs of A4, USB and the plug: their task's config with the retreat.
-    for (file, without) in [
-        ("a4-retreat.toml", &a4),
-        ("usb-retreat.toml", &usb),
-        ("plug-retreat.toml", &plug),
-    ] {
-        let loaded = load::<LearnerConfig>(retreat.join(file)).unwrap();
-        assert_eq!(loaded, retreating(without.clone()), "{file}");
+    assert_variants(
+        &retreat,
+        retreating,
+        &[
+            ("a4-retreat.toml", &a4),
+            ("usb-retreat.toml", &usb),
+            ("plug-retreat.toml", &plug),
+        ],
+    );
+}
+
+/// Each `(file, base)` in `dir` loads as `variant(base)`: a results config that is another
+/// config with one setting changed.
+fn assert_variants(
+    dir: &std::path::Path,
+    variant: impl Fn(LearnerConfig) -> LearnerConfig,
+    cases: &[(&str, &LearnerConfig)],
+) {
+    for (file, base) in cases {
+        let loaded = load::<LearnerConfig>(dir.join(file)).unwrap();
+        assert_eq!(loaded, variant((*base).clone()), "{file}");
     }
 }
 
