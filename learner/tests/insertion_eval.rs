@@ -116,21 +116,22 @@ fn group_rows(md: &str) -> Vec<(f64, Option<f64>, u32)> {
         .collect()
 }
 
-/// Removes `max_subgoal_rotation_deg` from a run's config.toml, as one written before the key
-/// existed.
-fn drop_rotation_bound(config: &Path) {
+/// Removes the lines of `keys` (`max_subgoal_rotation_deg`, `after_steps`) from a run's
+/// config.toml, as one written before the keys existed.
+fn drop_keys(config: &Path, keys: &[&str]) {
     let legacy: String = std::fs::read_to_string(config)
         .unwrap()
         .lines()
-        .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
+        .filter(|l| !keys.iter().any(|k| l.starts_with(k)))
         .map(|l| format!("{l}\n"))
         .collect();
     std::fs::write(config, legacy).unwrap();
 }
 
 /// `learner train --resume --config <run>/config.toml` (how `learner serve` resumes) reads the
-/// run's own config as a run's: one from before the bound on the subgoal's rotation existed
-/// goes on without a bound, while a new run takes the default 5 deg.
+/// run's own config as a run's: one from before the bound on the subgoal's rotation and the
+/// stall retreat existed goes on without either, while a new run takes the default 5 deg and
+/// the default retreat after 20 stalled steps.
 #[test]
 fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
     let dir = tempfile::tempdir().unwrap();
@@ -139,22 +140,27 @@ fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
     let run = dir.path().join("run");
     train(&cfg, &run, &["--steps", "60"]);
     let config = run.join("config.toml");
-    let bound_line = |text: &str| {
-        text.lines()
-            .find(|l| l.starts_with("max_subgoal_rotation_deg"))
-            .map(str::to_owned)
-    };
+    let line = |text: &str, key: &str| text.lines().find(|l| l.starts_with(key)).map(str::to_owned);
     let written = std::fs::read_to_string(&config).unwrap();
     assert_eq!(
-        bound_line(&written).as_deref(),
+        line(&written, "max_subgoal_rotation_deg").as_deref(),
         Some("max_subgoal_rotation_deg = 5.0")
     );
-    drop_rotation_bound(&config);
+    assert_eq!(
+        line(&written, "after_steps").as_deref(),
+        Some("after_steps = 20")
+    );
+    drop_keys(&config, &["max_subgoal_rotation_deg", "after_steps"]);
     train(&config, &run, &["--resume", "--steps", "90"]);
     let resumed = std::fs::read_to_string(&config).unwrap();
     assert_eq!(
-        bound_line(&resumed).as_deref(),
+        line(&resumed, "max_subgoal_rotation_deg").as_deref(),
         Some("max_subgoal_rotation_deg = 0.0"),
+        "{resumed}"
+    );
+    assert_eq!(
+        line(&resumed, "after_steps").as_deref(),
+        Some("after_steps = 0"),
         "{resumed}"
     );
 }
@@ -796,17 +802,19 @@ fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
     };
     let (default_md, _) = largest_rotation("default", &[]);
     assert!(
-        default_md.contains("; subgoal rotation bound: 5 deg."),
+        default_md
+            .contains("; subgoal rotation bound: 5 deg; stall retreat: after 20 stalled steps."),
         "{default_md}"
     );
     let (free_md, free) = largest_rotation("free", &["--max-subgoal-rotation-deg", "0"]);
     assert!(
-        free_md.contains("; subgoal rotation bound: none (trained with 5 deg)."),
+        free_md.contains("; subgoal rotation bound: none (trained with 5 deg); stall retreat"),
         "{free_md}"
     );
     let (bounded_md, bounded) = largest_rotation("bounded", &["--max-subgoal-rotation-deg", "0.2"]);
     assert!(
-        bounded_md.contains("; subgoal rotation bound: 0.2 deg (trained with 5 deg)."),
+        bounded_md
+            .contains("; subgoal rotation bound: 0.2 deg (trained with 5 deg); stall retreat"),
         "{bounded_md}"
     );
     assert!(
@@ -815,7 +823,7 @@ fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
     );
     assert!(bounded < free, "bounded {bounded} deg, free {free} deg");
     // A run whose config.toml predates the key trained without a bound, and is evaluated so.
-    drop_rotation_bound(&run.join("config.toml"));
+    drop_keys(&run.join("config.toml"), &["max_subgoal_rotation_deg"]);
     let (legacy_md, legacy_largest) = largest_rotation("legacy", &[]);
     assert!(!legacy_md.contains("subgoal rotation bound"), "{legacy_md}");
     assert_eq!(legacy_largest, free);

@@ -372,6 +372,16 @@ mod tests {
             .collect();
         std::fs::write(dir.path().join("config.toml"), legacy).unwrap();
         assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
+        // Nor is one from before the stall retreat was the default (no `after_steps`).
+        let legacy: String = toml::to_string(&trained)
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with("after_steps"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_eq!(trained.retreat.after_steps, 20);
+        std::fs::write(dir.path().join("config.toml"), legacy).unwrap();
+        assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
 
         let mut other = trained.clone();
         other.modular.kappa += 7;

@@ -1,6 +1,7 @@
-//! The stall retreat (`[retreat]`, off by default; not in the paper): when the part has pressed
-//! against something for a while without getting nearer the goal, its subgoal backs it off for a
-//! moment, up and away from the goal, before the IL agent's subgoal takes over again.
+//! The stall retreat (`[retreat]`, on by default since 2026-12-25; not in the paper): when the
+//! part has pressed against something for a while without getting nearer the goal, its subgoal
+//! backs it off for a moment, up and away from the goal, before the IL agent's subgoal takes over
+//! again.
 //!
 //! Why: on A2 the policies that miss the bar miss the near, shallow starts over the slot, where
 //! the tilted foot's toe lands on the lip's top and rests there for the rest of the episode: the
@@ -117,8 +118,14 @@ mod tests {
     }
 
     #[test]
-    fn off_by_default() {
-        assert!(StallRetreat::new(&RetreatConfig::default()).is_none());
+    fn on_by_default_and_off_at_zero() {
+        let default = StallRetreat::new(&RetreatConfig::default()).expect("on by default");
+        assert_eq!(default.cfg.after_steps, 20);
+        let off = RetreatConfig {
+            after_steps: 0,
+            ..RetreatConfig::default()
+        };
+        assert!(StallRetreat::new(&off).is_none());
     }
 
     #[test]

@@ -104,7 +104,7 @@ pub struct LearnerConfig {
     /// Where training episodes start: the task's start distribution as the paper samples it
     /// (uniform), or weighted toward the start-pose groups the policy fails (`focus`).
     pub starts: StartsConfig,
-    /// Backing off when the part is stalled in contact away from the goal (off by default).
+    /// Backing off when the part is stalled in contact away from the goal.
     pub retreat: RetreatConfig,
 }
 
@@ -117,8 +117,9 @@ pub struct LearnerConfig {
 /// (base z) and moved `back_mm` horizontally away from the goal, for `hold_steps` steps; then
 /// the IL agent's subgoal takes over again, and the stall count starts afresh. At most
 /// `max_per_episode` retreats per episode. Training, validation and evaluation episodes alike;
-/// SAC acts on top of the retreat's subgoal as on the IL agent's. `after_steps = 0` (the default)
-/// turns it off.
+/// SAC acts on top of the retreat's subgoal as on the IL agent's. `after_steps = 0` turns it
+/// off; the default, 20 since 2026-12-25, is what A2, A3, A4 and USB were measured better with
+/// (docs/RESULTS.md, "The stall retreat as the default"); configs/learner-plug.toml keeps 0.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RetreatConfig {
@@ -145,7 +146,7 @@ pub struct RetreatConfig {
 impl Default for RetreatConfig {
     fn default() -> Self {
         Self {
-            after_steps: 0,
+            after_steps: 20,
             force_n: 20.0,
             progress_mm: 0.3,
             window_steps: 10,

@@ -159,15 +159,19 @@ fn read_config_text(path: &Path) -> Result<String, ConfigError> {
 
 /// Reads the resolved `config.toml` that `learner train` writes into a run directory. Train
 /// writes every key there, so a key the file lacks is newer than the run, which trained with
-/// that key's behaviour from before it existed, not with today's default. The one key whose
+/// that key's behaviour from before it existed, not with today's default. The keys whose
 /// default changed since: `hgcil.max_subgoal_rotation_deg` (5 deg since 2026-12-22) is 0, no
-/// bound, for a run whose config.toml does not name it.
+/// bound, and `retreat.after_steps` (20 since 2026-12-25) is 0, no stall retreat, for a run
+/// whose config.toml does not name them.
 pub fn load_run_config(path: impl AsRef<Path>) -> Result<LearnerConfig, ConfigError> {
     let path = path.as_ref();
     let text = read_config_text(path)?;
     let mut cfg: LearnerConfig = parse(&text, path)?;
     if !names_key(&text, "hgcil", "max_subgoal_rotation_deg") {
         cfg.hgcil.max_subgoal_rotation_deg = 0.0;
+    }
+    if !names_key(&text, "retreat", "after_steps") {
+        cfg.retreat.after_steps = 0;
     }
     Ok(cfg)
 }

@@ -94,6 +94,11 @@ fn shipped_configs_parse() {
         c.hgcil.max_subgoal_rotation_deg = deg;
         c
     };
+    // Those from before the stall retreat was the default (2026-12-25) name none.
+    let without_retreat = |mut c: LearnerConfig| {
+        c.retreat.after_steps = 0;
+        c
+    };
     // learner-a3.toml is the defaults with 80 stochastic validation episodes; a3-stoch80.toml,
     // with which its results ran, is the same without the bound.
     let a3 = load::<LearnerConfig>(root.join("learner-a3.toml")).unwrap();
@@ -104,23 +109,24 @@ fn shipped_configs_parse() {
     let a3_results = root.join("../docs/results/a3-val80/a3-stoch80.toml");
     assert_eq!(
         load::<LearnerConfig>(a3_results).unwrap(),
-        with_rotation_bound(stochastic_checks.clone(), 0.0)
+        without_retreat(with_rotation_bound(stochastic_checks.clone(), 0.0))
     );
     // The A2 and A3 runs with the subgoal's rotation bounded to 5 deg, made before it was the
     // default: a3-cap5.toml is learner-a3.toml now, a2-cap5.toml the defaults with 80 checks.
     let bounded = crate::workspace_root().join("docs/results/subgoal-rotation");
     assert_eq!(
         load::<LearnerConfig>(bounded.join("a3-cap5.toml")).unwrap(),
-        stochastic_checks
+        without_retreat(stochastic_checks.clone())
     );
     let mut a2_bounded = LearnerConfig::default();
     a2_bounded.validation.episodes = 80;
     assert_eq!(
         load::<LearnerConfig>(bounded.join("a2-cap5.toml")).unwrap(),
-        a2_bounded
+        without_retreat(a2_bounded.clone())
     );
     // The runs that keep a proven vector: the same two with `modular.keep_rate`.
-    let keeping = |mut c: LearnerConfig| {
+    let keeping = |c: LearnerConfig| {
+        let mut c = without_retreat(c);
         c.modular.keep_rate = 0.6;
         c
     };
@@ -133,7 +139,8 @@ fn shipped_configs_parse() {
             ("a2-keep.toml", &a2_bounded),
         ],
     );
-    // The stall-retreat runs: the same two with `retreat.after_steps = 20`.
+    // The stall-retreat runs: the same two with `retreat.after_steps = 20`, which learner-a3.toml
+    // and the defaults are now.
     let retreating = |mut c: LearnerConfig| {
         c.retreat.after_steps = 20;
         c
@@ -148,16 +155,17 @@ fn shipped_configs_parse() {
         ],
     );
     // learner-scale.toml (A4) differs from the defaults in exactly what it documents, and has
-    // no bound on the subgoal's rotation, as its results ran.
+    // no bound on the subgoal's rotation and no stall retreat, as its results ran.
     let scale = load::<LearnerConfig>(root.join("learner-scale.toml")).unwrap();
-    let mut expected = with_rotation_bound(LearnerConfig::default(), 0.0);
+    let mut expected = without_retreat(with_rotation_bound(LearnerConfig::default(), 0.0));
     expected.dmp.omega_mode = OmegaMode::Scale;
     expected.modular.kappa = 10;
     expected.modular.recall = 5;
     assert_eq!(scale, expected);
     // learner-a4.toml is learner-scale.toml with the coupling term's reach on x at 10, 80
-    // validation episodes and the subgoal's rotation bounded to 5 deg; a4-cap5.toml, with which
-    // its results ran, is the same, and a4-cx10.toml is it without the bound.
+    // validation episodes, the subgoal's rotation bounded to 5 deg and the default stall
+    // retreat; a4-cap5.toml, with which its results ran, is the same without the retreat, and
+    // a4-cx10.toml is that without the bound.
     let a4 = load::<LearnerConfig>(root.join("learner-a4.toml")).unwrap();
     let mut a4_expected = expected.clone();
     a4_expected.dmp.coupling_scale[0] = 10.0;
@@ -165,7 +173,9 @@ fn shipped_configs_parse() {
     let a4_results = root.join("../docs/results/a4-val80/a4-cx10.toml");
     assert_eq!(load::<LearnerConfig>(a4_results).unwrap(), a4_expected);
     a4_expected.hgcil.max_subgoal_rotation_deg = 5.0;
-    assert_eq!(a4, a4_expected);
+    let mut a4_retreating = a4_expected.clone();
+    a4_retreating.retreat = RetreatConfig::default();
+    assert_eq!(a4, a4_retreating);
     let a4_bounded = root.join("../docs/results/subgoal-rotation/a4-cap5.toml");
     assert_eq!(load::<LearnerConfig>(a4_bounded).unwrap(), a4_expected);
     // a4-search.toml is learner-a4.toml with DMP search after a release.
@@ -174,9 +184,9 @@ fn shipped_configs_parse() {
     let a4_search_file = root.join("../docs/results/subgoal-rotation/a4-search.toml");
     assert_eq!(load::<LearnerConfig>(a4_search_file).unwrap(), a4_search);
     // learner-usb.toml is learner-scale.toml with the coupling term's reach on x at 10, kappa 20,
-    // five skill policies, 80 validation episodes and the default bound on the subgoal's
-    // rotation (5 deg); usb-cap5.toml, with which its results ran, is the same, and
-    // usb-val80.toml is it without the bound.
+    // five skill policies, 80 validation episodes, the default bound on the subgoal's rotation
+    // (5 deg) and the default stall retreat; usb-cap5.toml, with which its results ran, is the
+    // same without the retreat, and usb-val80.toml is that without the bound.
     let usb = load::<LearnerConfig>(root.join("learner-usb.toml")).unwrap();
     expected.dmp.coupling_scale[0] = 10.0;
     expected.modular.kappa = 20;
@@ -186,12 +196,15 @@ fn shipped_configs_parse() {
     let usb_val80 = load::<LearnerConfig>(results.join("usb-val80.toml")).unwrap();
     assert_eq!(usb_val80, expected);
     let usb_expected = with_rotation_bound(expected.clone(), 5.0);
-    assert_eq!(usb, usb_expected);
+    let mut usb_retreating = usb_expected.clone();
+    usb_retreating.retreat = RetreatConfig::default();
+    assert_eq!(usb, usb_retreating);
     assert_eq!(
         load::<LearnerConfig>(bounded.join("usb-cap5.toml")).unwrap(),
         usb_expected
     );
-    // The elite-proposal runs: learner-usb.toml and learner-a4.toml with elite proposals.
+    // The elite-proposal runs: learner-usb.toml and learner-a4.toml, without the retreat, with
+    // elite proposals.
     let with_elites = |mut c: LearnerConfig| {
         c.modular.elite_proposals = 0.5;
         c.modular.elite_std = 0.3;
@@ -204,7 +217,7 @@ fn shipped_configs_parse() {
     );
     assert_eq!(
         load::<LearnerConfig>(elite.join("a4-elite.toml")).unwrap(),
-        with_elites(a4.clone())
+        with_elites(a4_expected.clone())
     );
     // The variant that forgets a released vector: the same with `elite_forget_released`.
     let forgetting = |mut c: LearnerConfig| {
@@ -217,11 +230,12 @@ fn shipped_configs_parse() {
     );
     assert_eq!(
         load::<LearnerConfig>(elite.join("a4-elite-forget.toml")).unwrap(),
-        forgetting(with_elites(a4.clone()))
+        forgetting(with_elites(a4_expected.clone()))
     );
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
-    // kappa 10, two pitch bins and mean proposals after a release; plug-mean.toml, with which its
-    // results ran, is the same but for its 20 validation episodes.
+    // kappa 10, two pitch bins and mean proposals after a release, and no stall retreat;
+    // plug-mean.toml, with which its results ran, is the same but for its 20 validation
+    // episodes.
     let plug = load::<LearnerConfig>(root.join("learner-plug.toml")).unwrap();
     expected.modular.kappa = 10;
     expected.hgcil.ensemble = 1;
@@ -313,6 +327,30 @@ fn a_run_config_without_the_rotation_bound_trained_without_one() {
     assert_eq!(load_run_config(&written).unwrap(), LearnerConfig::default());
     let e = load_run_config(dir.path().join("missing.toml")).unwrap_err();
     assert!(e.to_string().contains("missing.toml"), "{e}");
+}
+
+/// Likewise a run's config.toml without `retreat.after_steps`: the run made no stall retreat,
+/// while a user's config without it backs stalls off after the default 20 steps.
+#[test]
+fn a_run_config_without_the_retreat_trained_without_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let legacy = dir.path().join("legacy.toml");
+    let text =
+        "task = \"usb\"\n[hgcil]\nmax_subgoal_rotation_deg = 5.0\n[retreat]\nlift_mm = 2.0\n";
+    std::fs::write(&legacy, text).unwrap();
+    let user = load::<LearnerConfig>(&legacy).unwrap();
+    assert_eq!(user.retreat.after_steps, 20);
+    let run = load_run_config(&legacy).unwrap();
+    assert_eq!(run.retreat.after_steps, 0);
+    assert_eq!(run.retreat.lift_mm, 2.0);
+    assert_eq!(run.hgcil.max_subgoal_rotation_deg, 5.0);
+    std::fs::write(&legacy, "task = \"usb\"\n").unwrap();
+    assert_eq!(load_run_config(&legacy).unwrap().retreat.after_steps, 0);
+    let mut retreating = LearnerConfig::default();
+    retreating.retreat.after_steps = 20;
+    let written = dir.path().join("config.toml");
+    std::fs::write(&written, toml::to_string(&retreating).unwrap()).unwrap();
+    assert_eq!(load_run_config(&written).unwrap(), retreating);
 }
 
 #[test]
