@@ -362,25 +362,29 @@ mod tests {
             RunState::Finished { steps: 55_000 }
         );
 
+        let config_without = |key: &str| -> String {
+            toml::to_string(&trained)
+                .unwrap()
+                .lines()
+                .filter(|l| !l.starts_with(key))
+                .map(|l| format!("{l}\n"))
+                .collect()
+        };
         // A run from before the bound on the subgoal's rotation (no such key in its
         // config.toml) trained without one: not the plan's run, whose default bound is 5 deg.
-        let legacy: String = toml::to_string(&trained)
-            .unwrap()
-            .lines()
-            .filter(|l| !l.starts_with("max_subgoal_rotation_deg"))
-            .map(|l| format!("{l}\n"))
-            .collect();
-        std::fs::write(dir.path().join("config.toml"), legacy).unwrap();
+        std::fs::write(
+            dir.path().join("config.toml"),
+            config_without("max_subgoal_rotation_deg"),
+        )
+        .unwrap();
         assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
         // Nor is one from before the stall retreat was the default (no `after_steps`).
-        let legacy: String = toml::to_string(&trained)
-            .unwrap()
-            .lines()
-            .filter(|l| !l.starts_with("after_steps"))
-            .map(|l| format!("{l}\n"))
-            .collect();
         assert_eq!(trained.retreat.after_steps, 20);
-        std::fs::write(dir.path().join("config.toml"), legacy).unwrap();
+        std::fs::write(
+            dir.path().join("config.toml"),
+            config_without("after_steps"),
+        )
+        .unwrap();
         assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
 
         let mut other = trained.clone();
