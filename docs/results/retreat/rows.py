@@ -8,9 +8,10 @@ ran: A2, A3, A4 and USB from ../subgoal-rotation/ (the runs of "The bound on the
 as the default" and of A4's and USB's sections on the bound), the plug from ../usb-plug/
 (configs/learner-plug.toml: plug-val80-s1 and -s4 with its 80 validation episodes, the other seeds
 plug-mean with 20; plug-val80-s1 is plug-mean-s1's training validated again, so its episodes are
-plug-mean-s1's). The run files are those `learner train` and `learner eval` write (episodes.csv,
-summary.json, validation.csv, eval.md), renamed <run>.episodes.csv and so on (eval-best.md:
-`learner eval --run DIR`, the run's own retreat setting).
+plug-mean-s1's), and A3's seeds 5 and 6 without it from ../keep/. The run files are those
+`learner train` and `learner eval` write (episodes.csv, summary.json, validation.csv, eval.md),
+renamed <run>.episodes.csv and so on (eval-best.md: `learner eval --run DIR`, the run's own
+retreat setting).
 """
 import os
 import sys
@@ -32,6 +33,9 @@ def without_retreat(task, seed):
     """The run without the retreat for a task and seed: (prefix, prefix of its episodes)."""
     if task != "plug":
         prefix = os.path.join(HERE, "..", "subgoal-rotation", "%s-cap5-s%d" % (task, seed))
+        if not os.path.exists(prefix + ".summary.json"):
+            # A3 seeds 5 and 6 were first trained in "Keeping a proven vector".
+            prefix = os.path.join(HERE, "..", "keep", "%s-cap5-s%d" % (task, seed))
         return prefix, prefix
     plug = os.path.join(HERE, "..", "usb-plug")
     mean = os.path.join(plug, "plug-mean-s%d" % seed)
@@ -56,7 +60,8 @@ def main():
     task = sys.argv[1] if len(sys.argv) > 1 else "a2"
     print("| retreat | seed | steps to 0.9 | episodes | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 | retreats at evaluation (groups 1-4) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for seed in range(6 if task == "plug" else 5):
+    # Seeds 0-4 everywhere, 5 on the plug, 5 and 6 on A3 (and A2); a seed without files is skipped.
+    for seed in range(7):
         off, off_episodes = without_retreat(task, seed)
         on = os.path.join(HERE, "%s-retreat-s%d" % (task, seed))
         for r in (row("off", off, off_episodes), row("on", on)):
