@@ -60,7 +60,7 @@ def main():
     task = sys.argv[1] if len(sys.argv) > 1 else "a2"
     print("| retreat | seed | steps to 0.9 | episodes | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 | retreats at evaluation (groups 1-4) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    # Seeds 0-4 everywhere, 5 on the plug, 5 and 6 on A3 (and A2); a seed without files is skipped.
+    # Seeds 0-4 everywhere, 5 on the plug, 5 and 6 on A2 and A3; a seed without files is skipped.
     for seed in range(7):
         off, off_episodes = without_retreat(task, seed)
         on = os.path.join(HERE, "%s-retreat-s%d" % (task, seed))

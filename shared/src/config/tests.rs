@@ -173,9 +173,7 @@ fn shipped_configs_parse() {
     let a4_results = root.join("../docs/results/a4-val80/a4-cx10.toml");
     assert_eq!(load::<LearnerConfig>(a4_results).unwrap(), a4_expected);
     a4_expected.hgcil.max_subgoal_rotation_deg = 5.0;
-    let mut a4_retreating = a4_expected.clone();
-    a4_retreating.retreat = RetreatConfig::default();
-    assert_eq!(a4, a4_retreating);
+    assert_eq!(a4, retreating(a4_expected.clone()));
     let a4_bounded = root.join("../docs/results/subgoal-rotation/a4-cap5.toml");
     assert_eq!(load::<LearnerConfig>(a4_bounded).unwrap(), a4_expected);
     // a4-search.toml is learner-a4.toml with DMP search after a release.
@@ -196,9 +194,7 @@ fn shipped_configs_parse() {
     let usb_val80 = load::<LearnerConfig>(results.join("usb-val80.toml")).unwrap();
     assert_eq!(usb_val80, expected);
     let usb_expected = with_rotation_bound(expected.clone(), 5.0);
-    let mut usb_retreating = usb_expected.clone();
-    usb_retreating.retreat = RetreatConfig::default();
-    assert_eq!(usb, usb_retreating);
+    assert_eq!(usb, retreating(usb_expected.clone()));
     assert_eq!(
         load::<LearnerConfig>(bounded.join("usb-cap5.toml")).unwrap(),
         usb_expected
