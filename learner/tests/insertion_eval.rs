@@ -150,7 +150,14 @@ fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
         line(&written, "after_steps").as_deref(),
         Some("after_steps = 20")
     );
-    drop_keys(&config, &["max_subgoal_rotation_deg", "after_steps"]);
+    assert_eq!(
+        line(&written, "in_training").as_deref(),
+        Some("in_training = false")
+    );
+    drop_keys(
+        &config,
+        &["max_subgoal_rotation_deg", "after_steps", "in_training"],
+    );
     train(&config, &run, &["--resume", "--steps", "90"]);
     let resumed = std::fs::read_to_string(&config).unwrap();
     assert_eq!(
@@ -163,6 +170,102 @@ fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
         Some("after_steps = 0"),
         "{resumed}"
     );
+    // A run from before `in_training` existed had its retreat in training.
+    assert_eq!(
+        line(&resumed, "in_training").as_deref(),
+        Some("in_training = true"),
+        "{resumed}"
+    );
+}
+
+/// A `TINY` run whose retreat fires on any step in contact (after 1 step, no progress asked for,
+/// no height condition), in training or not; its run directory.
+fn train_with_eager_retreat(dir: &Path, in_training: bool) -> std::path::PathBuf {
+    let cfg = dir.join(format!("eager-{in_training}.toml"));
+    let retreat = format!(
+        "\n[retreat]\nafter_steps = 1\nwindow_steps = 1\nprogress_mm = 100.0\n\
+         min_height_mm = -1000.0\nforce_n = 0.0\nin_training = {in_training}\n"
+    );
+    std::fs::write(&cfg, format!("{TINY}{retreat}")).unwrap();
+    let run = dir.join(format!("run-{in_training}"));
+    train(&cfg, &run, &[]);
+    run
+}
+
+/// The `retreats` column of a run's episodes.csv.
+fn training_retreats(run: &Path) -> Vec<u32> {
+    let mut reader = csv::Reader::from_path(run.join("episodes.csv")).unwrap();
+    let column = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .position(|c| c == "retreats")
+        .unwrap();
+    reader
+        .records()
+        .map(|r| r.unwrap()[column].parse().unwrap())
+        .collect()
+}
+
+/// `retreat.in_training = false` (the default): the same training retreats in its episodes with
+/// `true` and never without it, while `learner eval` of either run backs stalls off, and the
+/// table says the run trained without it.
+#[test]
+fn the_retreat_can_be_left_to_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let with = train_with_eager_retreat(dir.path(), true);
+    let without = train_with_eager_retreat(dir.path(), false);
+    let trained_with = training_retreats(&with);
+    assert!(
+        trained_with.iter().sum::<u32>() > 0,
+        "the eager retreat fires in training: {trained_with:?}"
+    );
+    let trained_without = training_retreats(&without);
+    assert!(!trained_without.is_empty());
+    assert!(
+        trained_without.iter().all(|&n| n == 0),
+        "{trained_without:?}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(without.join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(summary["stall_retreats"]["retreats"].as_u64(), Some(0));
+    let config = std::fs::read_to_string(without.join("config.toml")).unwrap();
+    assert!(
+        config.contains("after_steps = 1") && config.contains("in_training = false"),
+        "{config}"
+    );
+
+    let retreats_per_group = |md: &str| -> u32 {
+        let line = md
+            .lines()
+            .find(|l| l.starts_with("Stall retreats per group"))
+            .unwrap_or_else(|| panic!("no retreats line: {md}"));
+        line.trim_end_matches('.')
+            .rsplit(':')
+            .next()
+            .unwrap()
+            .split('/')
+            .map(|n| n.trim().parse::<u32>().unwrap())
+            .sum()
+    };
+    let md_without = dir.path().join("without.md");
+    eval_two_per_group(&without, &md_without, &["--checkpoint", "last"]);
+    let md_without = std::fs::read_to_string(md_without).unwrap();
+    assert!(
+        md_without.contains("; stall retreat: after 1 stalled steps (trained with none)."),
+        "{md_without}"
+    );
+    assert!(retreats_per_group(&md_without) > 0, "{md_without}");
+    let md_with = dir.path().join("with.md");
+    eval_two_per_group(&with, &md_with, &["--checkpoint", "last"]);
+    let md_with = std::fs::read_to_string(md_with).unwrap();
+    assert!(
+        md_with.contains("; stall retreat: after 1 stalled steps."),
+        "{md_with}"
+    );
+    assert!(retreats_per_group(&md_with) > 0, "{md_with}");
 }
 
 #[test]
@@ -803,7 +906,7 @@ fn a_bound_on_the_subgoal_rotation_is_applied_and_named() {
     let (default_md, _) = largest_rotation("default", &[]);
     assert!(
         default_md
-            .contains("; subgoal rotation bound: 5 deg; stall retreat: after 20 stalled steps."),
+            .contains("; subgoal rotation bound: 5 deg; stall retreat: after 20 stalled steps (trained with none)."),
         "{default_md}"
     );
     let (free_md, free) = largest_rotation("free", &["--max-subgoal-rotation-deg", "0"]);

@@ -142,7 +142,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             out.display()
         );
     }
-    let env = build_insertion_env(&cfg, &controller_cfg, Some(&skill_cache_dir(&out)))?;
+    // Training and validation episodes take the stall retreat only with `retreat.in_training`;
+    // config.toml keeps the run's setting, which `learner eval` evaluates with.
+    let env = build_insertion_env(
+        &cfg.for_training(),
+        &controller_cfg,
+        Some(&skill_cache_dir(&out)),
+    )?;
     cfg.sac = resolve_sac_config(&cfg, &env)?;
     let task = env.task().clone();
     let mut trainer = Trainer::new(env, &cfg.sac, cfg.seed);
@@ -157,7 +163,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
     }
     let mut run = RunDir::open(&out, Some(trainer.counters.episodes))?;
-    let mut validation = Validation::open(&cfg, &controller_cfg, &out, trainer.counters.steps)?;
+    let mut validation = Validation::open(
+        &cfg.for_training(),
+        &controller_cfg,
+        &out,
+        trainer.counters.steps,
+    )?;
     // Until the first validation check the best policy is the best training window's; from the
     // first check on, validation's (the first check replaces it whatever its score: the two
     // scores are not comparable).

@@ -386,6 +386,15 @@ mod tests {
         )
         .unwrap();
         assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
+        // Nor one from before the retreat was left to evaluation (no `in_training`: it
+        // retreated in training too).
+        assert!(!trained.retreat.in_training);
+        std::fs::write(
+            dir.path().join("config.toml"),
+            config_without("in_training"),
+        )
+        .unwrap();
+        assert!(matches!(inspect(dir.path(), &run), RunState::Conflict(_)));
 
         let mut other = trained.clone();
         other.modular.kappa += 7;

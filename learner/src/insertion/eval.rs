@@ -498,7 +498,7 @@ pub fn evaluate_run(
     anyhow::ensure!(trials > 0, "trials per group must be at least 1");
     let mut cfg = shared::config::load_run_config(run.join("config.toml"))?;
     let trained_max_subgoal_rotation_deg = cfg.hgcil.max_subgoal_rotation_deg;
-    let trained_retreat_after_steps = cfg.retreat.after_steps;
+    let trained_retreat_after_steps = cfg.retreat.during_training().after_steps;
     if let Some(after) = actor.retreat_after_steps {
         cfg.retreat.after_steps = after;
     }

@@ -116,15 +116,22 @@ pub struct LearnerConfig {
 /// `after_steps` stalled steps in a row, the subgoal is the stalled pose raised by `lift_mm`
 /// (base z) and moved `back_mm` horizontally away from the goal, for `hold_steps` steps; then
 /// the IL agent's subgoal takes over again, and the stall count starts afresh. At most
-/// `max_per_episode` retreats per episode. Training, validation and evaluation episodes alike;
-/// SAC acts on top of the retreat's subgoal as on the IL agent's. `after_steps = 0` turns it
-/// off; the default, 20 since 2026-12-25, is what A2, A3, A4 and USB were measured better with
-/// (docs/RESULTS.md, "The stall retreat as the default"); configs/learner-plug.toml keeps 0.
+/// `max_per_episode` retreats per episode. SAC acts on top of the retreat's subgoal as on the IL
+/// agent's. `after_steps = 0` turns it off; the default, 20 since 2026-12-25, is what A2, A3, A4
+/// and USB were measured better with (docs/RESULTS.md, "The stall retreat as the default");
+/// configs/learner-plug.toml keeps 0. `learner eval` always runs it as configured; training and
+/// validation episodes run it only with `in_training` (see [`RetreatConfig::during_training`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RetreatConfig {
     /// Stalled steps in a row before a retreat (0: never).
     pub after_steps: u32,
+    /// Whether training and validation episodes retreat too, or only `learner eval`'s trials.
+    /// False by default since 2026-12-25: A2 over seven seeds trained without it and evaluated
+    /// with it meets both of its targets in every seed, where training with it lost one seed's
+    /// DMP search (docs/RESULTS.md, "The stall retreat at evaluation only"); A3, A4 and USB
+    /// converge in more seeds trained with it, and their configs set it.
+    pub in_training: bool,
     /// Contact force (norm of the measured force) above which a step may be stalled, N.
     pub force_n: f64,
     /// Progress toward the goal below which a step is stalled, mm over `window_steps`.
@@ -147,6 +154,7 @@ impl Default for RetreatConfig {
     fn default() -> Self {
         Self {
             after_steps: 20,
+            in_training: false,
             force_n: 20.0,
             progress_mm: 0.3,
             window_steps: 10,
@@ -155,6 +163,18 @@ impl Default for RetreatConfig {
             back_mm: 4.0,
             hold_steps: 10,
             max_per_episode: 3,
+        }
+    }
+}
+
+impl RetreatConfig {
+    /// The retreat training and validation episodes run with: this one with `in_training`, none
+    /// (`after_steps = 0`) without. Validation goes with training because the run's measured
+    /// recipes were validated as they trained.
+    pub fn during_training(&self) -> Self {
+        Self {
+            after_steps: if self.in_training { self.after_steps } else { 0 },
+            ..self.clone()
         }
     }
 }
@@ -854,6 +874,18 @@ impl Default for ModularConfig {
             elite_std: 0.3,
             elite_forget_released: false,
             keep_rate: 0.0,
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// The config a run's training and validation environments are built with: this one with
+    /// the retreat of [`RetreatConfig::during_training`]. The run directory's config.toml keeps
+    /// this one, which `learner eval` evaluates with.
+    pub fn for_training(&self) -> Self {
+        Self {
+            retreat: self.retreat.during_training(),
+            ..self.clone()
         }
     }
 }

@@ -161,8 +161,9 @@ fn read_config_text(path: &Path) -> Result<String, ConfigError> {
 /// writes every key there, so a key the file lacks is newer than the run, which trained with
 /// that key's behaviour from before it existed, not with today's default. The keys whose
 /// default changed since: `hgcil.max_subgoal_rotation_deg` (5 deg since 2026-12-22) is 0, no
-/// bound, and `retreat.after_steps` (20 since 2026-12-25) is 0, no stall retreat, for a run
-/// whose config.toml does not name them.
+/// bound, `retreat.after_steps` (20 since 2026-12-25) is 0, no stall retreat, and
+/// `retreat.in_training` (false since 2026-12-25) is true, the retreat in training as in
+/// evaluation, for a run whose config.toml does not name them.
 pub fn load_run_config(path: impl AsRef<Path>) -> Result<LearnerConfig, ConfigError> {
     let path = path.as_ref();
     let text = read_config_text(path)?;
@@ -172,6 +173,9 @@ pub fn load_run_config(path: impl AsRef<Path>) -> Result<LearnerConfig, ConfigEr
     }
     if !names_key(&text, "retreat", "after_steps") {
         cfg.retreat.after_steps = 0;
+    }
+    if !names_key(&text, "retreat", "in_training") {
+        cfg.retreat.in_training = true;
     }
     Ok(cfg)
 }

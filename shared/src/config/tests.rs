@@ -99,13 +99,22 @@ fn shipped_configs_parse() {
         c.retreat.after_steps = 0;
         c
     };
-    // learner-a3.toml is the defaults with 80 stochastic validation episodes; a3-stoch80.toml,
-    // with which its results ran, is the same without the bound.
+    // The stall-retreat runs trained with it (`retreat.in_training`, off by default since
+    // A2's seven seeds did better with the retreat at evaluation only); learner-a3.toml,
+    // learner-a4.toml and learner-usb.toml keep it in training.
+    let retreating = |mut c: LearnerConfig| {
+        c.retreat.after_steps = 20;
+        c.retreat.in_training = true;
+        c
+    };
+    // learner-a3.toml is the defaults with 80 stochastic validation episodes and the retreat in
+    // training; a3-stoch80.toml, with which its results ran, is the same without the bound and
+    // without the retreat.
     let a3 = load::<LearnerConfig>(root.join("learner-a3.toml")).unwrap();
     let mut stochastic_checks = LearnerConfig::default();
     stochastic_checks.validation.episodes = 80;
     stochastic_checks.validation.policy = EvalPolicy::Stochastic;
-    assert_eq!(a3, stochastic_checks);
+    assert_eq!(a3, retreating(stochastic_checks.clone()));
     let a3_results = root.join("../docs/results/a3-val80/a3-stoch80.toml");
     assert_eq!(
         load::<LearnerConfig>(a3_results).unwrap(),
@@ -139,12 +148,8 @@ fn shipped_configs_parse() {
             ("a2-keep.toml", &a2_bounded),
         ],
     );
-    // The stall-retreat runs: the same two with `retreat.after_steps = 20`, which learner-a3.toml
-    // and the defaults are now.
-    let retreating = |mut c: LearnerConfig| {
-        c.retreat.after_steps = 20;
-        c
-    };
+    // The stall-retreat runs: the same two with the retreat in training, which learner-a3.toml
+    // is now.
     let retreat = crate::workspace_root().join("docs/results/retreat");
     assert_variants(
         &retreat,
@@ -413,4 +418,41 @@ fn an_empty_skill_ensemble_is_refused_with_its_line() {
     let five: LearnerConfig = parse("[hgcil]\nensemble = 5\n", "l.toml").unwrap();
     assert_eq!(five.hgcil.ensemble, 5);
     assert_eq!(LearnerConfig::default().hgcil.ensemble, 1);
+}
+
+/// `retreat.in_training` (false by default since 2026-12-25): training and validation run
+/// without the retreat unless it is set, `learner eval` with it either way; a run's config.toml
+/// that names `after_steps` but not `in_training` predates the key and trained with the retreat.
+#[test]
+fn the_retreat_in_training_is_opt_in_and_older_runs_had_it() {
+    let mut cfg = LearnerConfig::default();
+    assert_eq!((cfg.retreat.after_steps, cfg.retreat.in_training), (20, false));
+    assert_eq!(cfg.for_training().retreat.after_steps, 0);
+    assert_eq!(
+        cfg.for_training(),
+        LearnerConfig {
+            retreat: RetreatConfig {
+                after_steps: 0,
+                ..cfg.retreat.clone()
+            },
+            ..cfg.clone()
+        },
+        "only the retreat's after_steps differs in training"
+    );
+    cfg.retreat.in_training = true;
+    assert_eq!(cfg.for_training(), cfg);
+
+    let dir = tempfile::tempdir().unwrap();
+    let older = dir.path().join("config.toml");
+    std::fs::write(&older, "task = \"l-a3\"\n[retreat]\nafter_steps = 20\n").unwrap();
+    assert!(!load::<LearnerConfig>(&older).unwrap().retreat.in_training);
+    let run = load_run_config(&older).unwrap();
+    assert!(run.retreat.in_training);
+    assert_eq!(run.for_training().retreat.after_steps, 20);
+    // What `learner train` writes names the key, so a run trained without it stays so.
+    let written = LearnerConfig::default();
+    std::fs::write(&older, toml::to_string(&written).unwrap()).unwrap();
+    assert_eq!(load_run_config(&older).unwrap(), written);
+    let e = err::<LearnerConfig>("[retreat]\nin_training = \"yes\"\n");
+    assert_eq!(e.field.as_deref(), Some("retreat.in_training"), "{e}");
 }
