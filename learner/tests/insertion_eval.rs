@@ -226,10 +226,9 @@ fn the_retreat_can_be_left_to_evaluation() {
         trained_without.iter().all(|&n| n == 0),
         "{trained_without:?}"
     );
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(without.join("summary.json")).unwrap(),
-    )
-    .unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(without.join("summary.json")).unwrap())
+            .unwrap();
     assert_eq!(summary["stall_retreats"]["retreats"].as_u64(), Some(0));
     let config = std::fs::read_to_string(without.join("config.toml")).unwrap();
     assert!(

@@ -173,7 +173,11 @@ impl RetreatConfig {
     /// recipes were validated as they trained.
     pub fn during_training(&self) -> Self {
         Self {
-            after_steps: if self.in_training { self.after_steps } else { 0 },
+            after_steps: if self.in_training {
+                self.after_steps
+            } else {
+                0
+            },
             ..self.clone()
         }
     }

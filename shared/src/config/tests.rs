@@ -133,6 +133,17 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(bounded.join("a2-cap5.toml")).unwrap(),
         without_retreat(a2_bounded.clone())
     );
+    // a2-eval-only.toml, the A2 recipe with the retreat at evaluation only, is the defaults with
+    // 80 checks, and trains as a2-cap5.toml does.
+    let eval_only = load::<LearnerConfig>(
+        crate::workspace_root().join("docs/results/retreat/a2-eval-only.toml"),
+    )
+    .unwrap();
+    assert_eq!(eval_only, a2_bounded);
+    assert_eq!(
+        eval_only.for_training(),
+        without_retreat(a2_bounded.clone()).for_training()
+    );
     // The runs that keep a proven vector: the same two with `modular.keep_rate`.
     let keeping = |c: LearnerConfig| {
         let mut c = without_retreat(c);
@@ -426,7 +437,10 @@ fn an_empty_skill_ensemble_is_refused_with_its_line() {
 #[test]
 fn the_retreat_in_training_is_opt_in_and_older_runs_had_it() {
     let mut cfg = LearnerConfig::default();
-    assert_eq!((cfg.retreat.after_steps, cfg.retreat.in_training), (20, false));
+    assert_eq!(
+        (cfg.retreat.after_steps, cfg.retreat.in_training),
+        (20, false)
+    );
     assert_eq!(cfg.for_training().retreat.after_steps, 0);
     assert_eq!(
         cfg.for_training(),
