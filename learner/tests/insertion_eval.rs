@@ -179,8 +179,8 @@ fn resuming_a_run_from_before_the_rotation_bound_keeps_it_unbounded() {
 }
 
 /// A `TINY` run whose retreat fires on any step in contact (after 1 step, no progress asked for,
-/// no height condition), in training or not; its run directory.
-fn train_with_eager_retreat(dir: &Path, in_training: bool) -> std::path::PathBuf {
+/// no height condition), in training or not; its run directory and what train printed to stderr.
+fn train_with_eager_retreat(dir: &Path, in_training: bool) -> (std::path::PathBuf, String) {
     let cfg = dir.join(format!("eager-{in_training}.toml"));
     let retreat = format!(
         "\n[retreat]\nafter_steps = 1\nwindow_steps = 1\nprogress_mm = 100.0\n\
@@ -188,8 +188,17 @@ fn train_with_eager_retreat(dir: &Path, in_training: bool) -> std::path::PathBuf
     );
     std::fs::write(&cfg, format!("{TINY}{retreat}")).unwrap();
     let run = dir.join(format!("run-{in_training}"));
-    train(&cfg, &run, &[]);
-    run
+    let stderr = learner_stderr(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--threads",
+        "1",
+    ]);
+    (run, stderr)
 }
 
 /// The `retreats` column of a run's episodes.csv.
@@ -213,8 +222,16 @@ fn training_retreats(run: &Path) -> Vec<u32> {
 #[test]
 fn the_retreat_can_be_left_to_evaluation() {
     let dir = tempfile::tempdir().unwrap();
-    let with = train_with_eager_retreat(dir.path(), true);
-    let without = train_with_eager_retreat(dir.path(), false);
+    let (with, with_said) = train_with_eager_retreat(dir.path(), true);
+    let (without, without_said) = train_with_eager_retreat(dir.path(), false);
+    assert!(
+        with_said.contains("stall retreat: after 1 stalled steps, in training and `learner eval`"),
+        "{with_said}"
+    );
+    assert!(
+        without_said.contains("stall retreat: after 1 stalled steps in `learner eval` only"),
+        "{without_said}"
+    );
     let trained_with = training_retreats(&with);
     assert!(
         trained_with.iter().sum::<u32>() > 0,

@@ -214,6 +214,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         out.display()
     );
 
+    let retreat = &cfg.retreat;
+    eprintln!(
+        "stall retreat: {}",
+        match (retreat.after_steps, retreat.in_training) {
+            (0, _) => "off".to_owned(),
+            (after, true) => format!("after {after} stalled steps, in training and `learner eval`"),
+            (after, false) => format!(
+                "after {after} stalled steps in `learner eval` only (retreat.in_training = false)"
+            ),
+        }
+    );
+
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
