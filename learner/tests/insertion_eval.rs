@@ -54,8 +54,9 @@ fn learner_fails(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
-/// `learner train --config <config> --out <run> --quiet --threads 1` and `extra`; its stdout.
-fn train(config: &Path, run: &Path, extra: &[&str]) -> String {
+/// `learner train --config <config> --out <run> --quiet --threads 1` and `extra`, which must
+/// succeed.
+fn train_ok(config: &Path, run: &Path, extra: &[&str]) -> std::process::Output {
     let mut args = vec![
         "train",
         "--config",
@@ -67,7 +68,12 @@ fn train(config: &Path, run: &Path, extra: &[&str]) -> String {
         "1",
     ];
     args.extend_from_slice(extra);
-    learner(&args)
+    learner_ok(&args)
+}
+
+/// [`train_ok`]'s stdout.
+fn train(config: &Path, run: &Path, extra: &[&str]) -> String {
+    String::from_utf8_lossy(&train_ok(config, run, extra).stdout).into_owned()
 }
 
 /// `learner eval --run <run> --episodes-per-group 2 --threads 1 --out <out>` and `extra`; its
@@ -188,16 +194,7 @@ fn train_with_eager_retreat(dir: &Path, in_training: bool) -> (std::path::PathBu
     );
     std::fs::write(&cfg, format!("{TINY}{retreat}")).unwrap();
     let run = dir.join(format!("run-{in_training}"));
-    let stderr = learner_stderr(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--quiet",
-        "--threads",
-        "1",
-    ]);
+    let stderr = String::from_utf8_lossy(&train_ok(&cfg, &run, &[]).stderr).into_owned();
     (run, stderr)
 }
 
@@ -266,22 +263,22 @@ fn the_retreat_can_be_left_to_evaluation() {
             .map(|n| n.trim().parse::<u32>().unwrap())
             .sum()
     };
-    let md_without = dir.path().join("without.md");
-    eval_two_per_group(&without, &md_without, &["--checkpoint", "last"]);
-    let md_without = std::fs::read_to_string(md_without).unwrap();
-    assert!(
-        md_without.contains("; stall retreat: after 1 stalled steps (trained with none)."),
-        "{md_without}"
-    );
-    assert!(retreats_per_group(&md_without) > 0, "{md_without}");
-    let md_with = dir.path().join("with.md");
-    eval_two_per_group(&with, &md_with, &["--checkpoint", "last"]);
-    let md_with = std::fs::read_to_string(md_with).unwrap();
-    assert!(
-        md_with.contains("; stall retreat: after 1 stalled steps."),
-        "{md_with}"
-    );
-    assert!(retreats_per_group(&md_with) > 0, "{md_with}");
+    // Each run's evaluation names the retreat (and, for the run without it in training, that)
+    // and backs stalls off.
+    for (run, name, note) in [
+        (
+            &without,
+            "without.md",
+            "; stall retreat: after 1 stalled steps (trained with none).",
+        ),
+        (&with, "with.md", "; stall retreat: after 1 stalled steps."),
+    ] {
+        let out = dir.path().join(name);
+        eval_two_per_group(run, &out, &["--checkpoint", "last"]);
+        let md = std::fs::read_to_string(out).unwrap();
+        assert!(md.contains(note), "{md}");
+        assert!(retreats_per_group(&md) > 0, "{md}");
+    }
 }
 
 #[test]
