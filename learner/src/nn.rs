@@ -37,6 +37,40 @@ impl Mlp {
         }
         x
     }
+
+    /// The rate of the dropout after each hidden activation.
+    pub fn dropout(&self) -> f64 {
+        self.dropout
+    }
+
+    /// The width of each hidden layer, in order: the shapes of the dropout noise.
+    pub fn hidden_widths(&self) -> Vec<i64> {
+        let hidden = &self.layers[..self.layers.len() - 1];
+        hidden.iter().map(|l| l.ws.size()[0]).collect()
+    }
+
+    /// `forward_t(xs, true)` with the dropout noise given instead of drawn: `noise[i]` (of shape
+    /// `[rows, hidden_widths()[i]]`, 0 or `1 / (1 - p)`) multiplies hidden activation `i`, as
+    /// libtorch's dropout multiplies it by the noise it draws; no noise, no dropout.
+    pub fn forward_with_noise(&self, xs: &tch::Tensor, noise: &[tch::Tensor]) -> tch::Tensor {
+        let last = self.layers.len() - 1;
+        assert!(
+            noise.is_empty() || noise.len() == last,
+            "one dropout noise per hidden layer, or none"
+        );
+        let mut x = xs.shallow_clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(&x);
+            if i < last {
+                x = x.relu();
+                if let Some(n) = noise.get(i) {
+                    // Not `*=`: the in-place product would overwrite what relu's gradient reads.
+                    x = x.g_mul(n);
+                }
+            }
+        }
+        x
+    }
 }
 
 impl Module for Mlp {

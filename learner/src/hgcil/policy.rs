@@ -196,6 +196,127 @@ fn torch_rng_lock() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+/// Where a fine-tuning's dropout noise comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FinetuneDropout {
+    /// [`DropoutNoise`]: drawn once per seed and shapes, then kept.
+    Kept,
+    /// libtorch's dropout, drawing as it goes (what `Kept` reproduces; its test's reference).
+    #[cfg_attr(not(test), allow(dead_code))]
+    Libtorch,
+}
+
+/// The dropout noise of a fine-tuning's minibatch steps, drawn as libtorch's dropout draws it
+/// (`bernoulli_(1 - p)` on an empty `[batch, width]` tensor per hidden layer, then `div_(1 - p)`)
+/// from its global generator seeded with the fine-tuning's seed.
+///
+/// Why it is kept: a run fine-tunes the skill policy for every new DMP vector (hundreds of times),
+/// always with the same seed and shapes, so it always draws the same noise; on CPUs without
+/// MKL's Bernoulli path (AMD) libtorch draws it one element at a time, about 10 million draws
+/// per fine-tuning, which was 15 % of an A3 training run's time. The noise is drawn once per
+/// seed and shapes and kept as 0/1 bytes, and the fine-tuned weights are bit for bit those of
+/// libtorch's own dropout (`finetune_noise_is_libtorchs_dropout`).
+struct DropoutNoise {
+    key: NoiseKey,
+    /// `steps` x (one `[batch, width]` block per hidden layer), row-major.
+    keep: std::sync::Arc<Vec<u8>>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct NoiseKey {
+    seed: u64,
+    batch: i64,
+    widths: Vec<i64>,
+    rate: f64,
+    steps: usize,
+}
+
+/// Kept noises, newest last: one per ensemble member of a run, a few more for tests.
+const NOISE_CACHE_SIZE: usize = 8;
+
+impl DropoutNoise {
+    fn of(seed: u64, batch: i64, widths: &[i64], rate: f64, steps: usize) -> Self {
+        static CACHE: std::sync::Mutex<Vec<(NoiseKey, std::sync::Arc<Vec<u8>>)>> =
+            std::sync::Mutex::new(Vec::new());
+        let key = NoiseKey {
+            seed,
+            batch,
+            widths: widths.to_vec(),
+            rate,
+            steps,
+        };
+        let cached = {
+            let cache = CACHE
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            cache
+                .iter()
+                .find(|(k, _)| *k == key)
+                .map(|(_, keep)| keep.clone())
+        };
+        let keep = match cached {
+            Some(keep) => keep,
+            None => {
+                let keep = std::sync::Arc::new(Self::draw(&key));
+                let mut cache = CACHE
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                if cache.len() >= NOISE_CACHE_SIZE {
+                    cache.remove(0);
+                }
+                cache.push((key.clone(), keep.clone()));
+                keep
+            }
+        };
+        Self { key, keep }
+    }
+
+    /// Draws the noise from libtorch's generator, held and seeded so that it depends only on the
+    /// key, in the order the fine-tuning's forward passes would draw it.
+    fn draw(key: &NoiseKey) -> Vec<u8> {
+        if key.rate <= 0.0 {
+            return Vec::new();
+        }
+        let per_step: i64 = key.widths.iter().map(|w| key.batch * w).sum();
+        let mut keep = Vec::with_capacity(per_step as usize * key.steps);
+        let _rng = torch_rng_lock();
+        tch::manual_seed(key.seed as i64);
+        for _ in 0..key.steps {
+            for &w in &key.widths {
+                let mut mask = Tensor::empty([key.batch, w], (Kind::Float, Device::Cpu));
+                let _ = mask.bernoulli_float_(1.0 - key.rate);
+                let bytes = Vec::<u8>::try_from(mask.to_kind(Kind::Uint8).flatten(0, -1))
+                    .expect("a CPU byte tensor converts to a Vec<u8>");
+                keep.extend_from_slice(&bytes);
+            }
+        }
+        keep
+    }
+
+    /// The noise of minibatch step `step`, one tensor per hidden layer (none without dropout).
+    fn step(&self, step: usize) -> Vec<Tensor> {
+        let k = &self.key;
+        if k.rate <= 0.0 {
+            return Vec::new();
+        }
+        let per_step: i64 = k.widths.iter().map(|w| k.batch * w).sum();
+        let mut offset = step * per_step as usize;
+        k.widths
+            .iter()
+            .map(|&w| {
+                let n = (k.batch * w) as usize;
+                let block = &self.keep[offset..offset + n];
+                offset += n;
+                let mut noise = Tensor::from_slice(block)
+                    .reshape([k.batch, w])
+                    .to_kind(Kind::Float);
+                let _ = noise.g_div_scalar_(1.0 - k.rate);
+                noise
+            })
+            .collect()
+    }
+}
+
 /// Standard deviations of the goal-hold jitter: m and rad.
 const HOLD_JITTER: [f64; 2] = [0.002, 0.0175];
 
@@ -344,6 +465,17 @@ impl SkillPolicy {
         cfg: &HgcilConfig,
         seed: u64,
     ) -> Result<f64, PolicyError> {
+        self.finetune_with(trajectories, steps, cfg, seed, FinetuneDropout::Kept)
+    }
+
+    fn finetune_with(
+        &mut self,
+        trajectories: &[Vec<Pose>],
+        steps: u32,
+        cfg: &HgcilConfig,
+        seed: u64,
+        dropout: FinetuneDropout,
+    ) -> Result<f64, PolicyError> {
         let (w_s, w_m) = (
             self.meta.window_goal as usize,
             self.meta.window_subgoal as usize,
@@ -365,27 +497,41 @@ impl SkillPolicy {
         }
         let data = self.normalised(&x, &y);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        // Dropout draws from libtorch's global generator: seed it, and hold it, so a fine-tuned
-        // policy depends only on its inputs and `seed`.
-        let _rng = torch_rng_lock();
-        tch::manual_seed(seed as i64);
         let mut opt = nn::Adam::default().build(&self.vs, cfg.learning_rate)?;
         let batch = (cfg.batch_size as usize).min(data.n).max(1);
+        // Every minibatch has `batch` rows, so the dropout noise of a fine-tuning depends only on
+        // `seed` and the shapes, and is the same for every fine-tuning of a run.
+        let noise = (dropout == FinetuneDropout::Kept).then(|| {
+            DropoutNoise::of(
+                seed,
+                batch as i64,
+                &self.mlp.hidden_widths(),
+                self.mlp.dropout(),
+                steps as usize,
+            )
+        });
+        let _reference_rng = noise.is_none().then(|| {
+            let held = torch_rng_lock();
+            tch::manual_seed(seed as i64);
+            held
+        });
         let (xt, yt) = data.tensors();
         let mut loss = f64::NAN;
         let mut order: Vec<i64> = (0..data.n as i64).collect();
         let mut pos = data.n;
-        for _ in 0..steps {
+        for step in 0..steps as usize {
             if pos + batch > data.n {
                 order.shuffle(&mut rng);
                 pos = 0;
             }
             let idx = Tensor::from_slice(&order[pos..pos + batch]);
             pos += batch;
-            let l = self
-                .mlp
-                .forward_t(&xt.index_select(0, &idx), true)
-                .mse_loss(&yt.index_select(0, &idx), tch::Reduction::Mean);
+            let xb = xt.index_select(0, &idx);
+            let prediction = match &noise {
+                Some(kept) => self.mlp.forward_with_noise(&xb, &kept.step(step)),
+                None => self.mlp.forward_t(&xb, true),
+            };
+            let l = prediction.mse_loss(&yt.index_select(0, &idx), tch::Reduction::Mean);
             opt.backward_step(&l);
             loss = l.double_value(&[]);
         }
@@ -728,4 +874,86 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
         sum += a[i] * b[i];
     }
     sum
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::demos::synthetic::{self, Variation};
+
+    const LEN: usize = 40;
+
+    fn small_config() -> HgcilConfig {
+        HgcilConfig {
+            profile_len: LEN as u32,
+            window_goal: LEN as u32 - 1,
+            window_subgoal: 4,
+            hidden: vec![32, 48],
+            dropout: 0.1,
+            batch_size: 64,
+            max_epochs: 3,
+            ..HgcilConfig::default()
+        }
+    }
+
+    fn trajectories(k: usize, seed: u64) -> Vec<Vec<Pose>> {
+        synthetic::l_insertion_set(k, seed, &Variation::default(), 125.0)
+            .iter()
+            .map(|d| d.resampled(LEN))
+            .collect()
+    }
+
+    fn same_weights(a: &SkillPolicy, b: &SkillPolicy) -> bool {
+        let (va, vb) = (a.vs.variables(), b.vs.variables());
+        va.len() == vb.len()
+            && va
+                .iter()
+                .all(|(name, t)| vb.get(name).is_some_and(|u| t.equal(u)))
+    }
+
+    /// The kept noise trains the weights bit for bit as libtorch's dropout does, on the first
+    /// fine-tuning (noise drawn) and on a later one (noise kept), and another seed's noise
+    /// trains other weights.
+    #[test]
+    fn finetune_noise_is_libtorchs_dropout() {
+        let cfg = small_config();
+        let base = SkillPolicy::train(
+            PolicyKind::Hgcil,
+            &trajectories(3, 1),
+            &TrainOptions {
+                config: cfg.clone(),
+                seed: 5,
+                augment: false,
+            },
+        )
+        .expect("the base policy trains");
+        let adapted = trajectories(2, 9);
+        let tuned = |seed: u64, dropout: FinetuneDropout| {
+            let mut p = base.duplicate().expect("duplicate");
+            let loss = p
+                .finetune_with(&adapted, 30, &cfg, seed, dropout)
+                .expect("fine-tuning");
+            (p, loss)
+        };
+        let (reference, reference_loss) = tuned(11, FinetuneDropout::Libtorch);
+        let (first, first_loss) = tuned(11, FinetuneDropout::Kept);
+        let (again, _) = tuned(11, FinetuneDropout::Kept);
+        assert!(
+            !same_weights(&reference, &base),
+            "fine-tuning moved no weight"
+        );
+        assert!(
+            same_weights(&first, &reference),
+            "drawn noise differs from dropout's"
+        );
+        assert_eq!(first_loss.to_bits(), reference_loss.to_bits());
+        assert!(
+            same_weights(&again, &reference),
+            "kept noise differs from dropout's"
+        );
+        let (other_seed, _) = tuned(12, FinetuneDropout::Kept);
+        assert!(!same_weights(&other_seed, &reference));
+        let (other_reference, _) = tuned(12, FinetuneDropout::Libtorch);
+        assert!(same_weights(&other_seed, &other_reference));
+    }
 }
