@@ -216,6 +216,11 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     let t = std::time::Instant::now();
     policy.finetune(&trajs[..1], cfg.finetune_steps, &cfg, 0)?;
     let ft_s = t.elapsed().as_secs_f64();
+    // A run fine-tunes with one seed throughout: from the second time on, the dropout noise is
+    // the one the first fine-tuning drew.
+    let t = std::time::Instant::now();
+    policy.finetune(&trajs[1..2], cfg.finetune_steps, &cfg, 0)?;
+    let ft_again_s = t.elapsed().as_secs_f64();
     let goal = synthetic::goal();
     let n = 2000;
     let t = std::time::Instant::now();
@@ -232,7 +237,11 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         r.samples, r.epochs
     );
     println!(
-        "| fine-tune, {} steps | {ft_s:.3} s | < 1 s |",
+        "| fine-tune, {} steps, first (draws its dropout noise) | {ft_s:.3} s | < 1 s |",
+        cfg.finetune_steps
+    );
+    println!(
+        "| fine-tune, {} steps, again (the noise kept, as every later one of a run) | {ft_again_s:.3} s | < 1 s |",
         cfg.finetune_steps
     );
     println!("| single inference | {inf_us:.1} us | < 100 us |");
