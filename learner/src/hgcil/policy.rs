@@ -211,11 +211,12 @@ enum FinetuneDropout {
 /// from its global generator seeded with the fine-tuning's seed.
 ///
 /// Why it is kept: a run fine-tunes the skill policy for every new DMP vector (hundreds of times),
-/// always with the same seed and shapes, so it always draws the same noise; on CPUs without
+/// always with the same seed and shapes, so it always draws the same noise. On CPUs without
 /// MKL's Bernoulli path (AMD) libtorch draws it one element at a time, about 10 million draws
-/// per fine-tuning, which was 15 % of an A3 training run's time. The noise is drawn once per
-/// seed and shapes and kept as 0/1 bytes, and the fine-tuned weights are bit for bit those of
-/// libtorch's own dropout (`finetune_noise_is_libtorchs_dropout`).
+/// per fine-tuning: the first 4,000 steps of an A3 run (43 of its 57 episodes searching) trained
+/// in 84.5 s drawing them and in 73.8 s with them kept, episode for episode the same. The noise
+/// is drawn once per seed and shapes and kept as 0/1 bytes, and the fine-tuned weights are bit
+/// for bit those of libtorch's own dropout (`finetune_noise_is_libtorchs_dropout`).
 struct DropoutNoise {
     key: NoiseKey,
     /// `steps` x (one `[batch, width]` block per hidden layer), row-major.
