@@ -244,6 +244,11 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(elite.join("a4-elite-forget.toml")).unwrap(),
         forgetting(with_elites(a4_expected.clone()))
     );
+    // A3's: learner-a3.toml as it is (the retreat in training) with the forgetting elites.
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("a3-elite-forget.toml")).unwrap(),
+        forgetting(with_elites(a3.clone()))
+    );
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
     // kappa 10, two pitch bins and mean proposals after a release, and no stall retreat;
     // plug-mean.toml, with which its results ran, is the same but for its 20 validation
