@@ -22,6 +22,7 @@ pub use cache::{SkillSource, train_or_load};
 pub use ensemble::{SkillEnsemble, member_seed};
 pub use follow::{FollowOptions, FollowResult, follow};
 pub use policy::{
-    PolicyError, PolicyKind, PolicyMeta, SkillPolicy, TrainOptions, TrainReport, weights_path,
+    FinetuneDropout, PolicyError, PolicyKind, PolicyMeta, SkillPolicy, TrainOptions, TrainReport,
+    weights_path,
 };
 pub use triplets::{triplet_count, triplet_indices};

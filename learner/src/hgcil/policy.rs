@@ -196,13 +196,14 @@ fn torch_rng_lock() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Where a fine-tuning's dropout noise comes from.
+/// Where a fine-tuning's dropout noise comes from ([`SkillPolicy::finetune_with`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum FinetuneDropout {
-    /// [`DropoutNoise`]: drawn once per seed and shapes, then kept.
+pub enum FinetuneDropout {
+    /// Drawn once per seed and shapes, then kept (`DropoutNoise`); what [`SkillPolicy::finetune`]
+    /// uses.
     Kept,
-    /// libtorch's dropout, drawing as it goes (what `Kept` reproduces; its test's reference).
-    #[cfg_attr(not(test), allow(dead_code))]
+    /// libtorch's dropout, drawing as it goes: what `Kept` reproduces bit for bit, and slower
+    /// (tests/finetune_noise.rs compares the two).
     Libtorch,
 }
 
@@ -216,7 +217,7 @@ enum FinetuneDropout {
 /// per fine-tuning: the first 4,000 steps of an A3 run (43 of its 57 episodes searching) trained
 /// in 84.5 s drawing them and in 73.8 s with them kept, episode for episode the same. The noise
 /// is drawn once per seed and shapes and kept as 0/1 bytes, and the fine-tuned weights are bit
-/// for bit those of libtorch's own dropout (`finetune_noise_is_libtorchs_dropout`).
+/// for bit those of libtorch's own dropout (tests/finetune_noise.rs).
 struct DropoutNoise {
     key: NoiseKey,
     /// `steps` x (one `[batch, width]` block per hidden layer), row-major.
@@ -469,7 +470,11 @@ impl SkillPolicy {
         self.finetune_with(trajectories, steps, cfg, seed, FinetuneDropout::Kept)
     }
 
-    fn finetune_with(
+    /// [`SkillPolicy::finetune`] with the dropout noise's source chosen. Both sources read
+    /// libtorch's process-global generator, so anything else drawing from it on another thread
+    /// meanwhile (a network's initialisation, SAC's sampling) changes the noise: compare them in
+    /// a process of their own.
+    pub fn finetune_with(
         &mut self,
         trajectories: &[Vec<Pose>],
         steps: u32,
@@ -875,86 +880,4 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
         sum += a[i] * b[i];
     }
     sum
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::demos::synthetic::{self, Variation};
-
-    const LEN: usize = 40;
-
-    fn small_config() -> HgcilConfig {
-        HgcilConfig {
-            profile_len: LEN as u32,
-            window_goal: LEN as u32 - 1,
-            window_subgoal: 4,
-            hidden: vec![32, 48],
-            dropout: 0.1,
-            batch_size: 64,
-            max_epochs: 3,
-            ..HgcilConfig::default()
-        }
-    }
-
-    fn trajectories(k: usize, seed: u64) -> Vec<Vec<Pose>> {
-        synthetic::l_insertion_set(k, seed, &Variation::default(), 125.0)
-            .iter()
-            .map(|d| d.resampled(LEN))
-            .collect()
-    }
-
-    fn same_weights(a: &SkillPolicy, b: &SkillPolicy) -> bool {
-        let (va, vb) = (a.vs.variables(), b.vs.variables());
-        va.len() == vb.len()
-            && va
-                .iter()
-                .all(|(name, t)| vb.get(name).is_some_and(|u| t.equal(u)))
-    }
-
-    /// The kept noise trains the weights bit for bit as libtorch's dropout does, on the first
-    /// fine-tuning (noise drawn) and on a later one (noise kept), and another seed's noise
-    /// trains other weights.
-    #[test]
-    fn finetune_noise_is_libtorchs_dropout() {
-        let cfg = small_config();
-        let base = SkillPolicy::train(
-            PolicyKind::Hgcil,
-            &trajectories(3, 1),
-            &TrainOptions {
-                config: cfg.clone(),
-                seed: 5,
-                augment: false,
-            },
-        )
-        .expect("the base policy trains");
-        let adapted = trajectories(2, 9);
-        let tuned = |seed: u64, dropout: FinetuneDropout| {
-            let mut p = base.duplicate().expect("duplicate");
-            let loss = p
-                .finetune_with(&adapted, 30, &cfg, seed, dropout)
-                .expect("fine-tuning");
-            (p, loss)
-        };
-        let (reference, reference_loss) = tuned(11, FinetuneDropout::Libtorch);
-        let (first, first_loss) = tuned(11, FinetuneDropout::Kept);
-        let (again, _) = tuned(11, FinetuneDropout::Kept);
-        assert!(
-            !same_weights(&reference, &base),
-            "fine-tuning moved no weight"
-        );
-        assert!(
-            same_weights(&first, &reference),
-            "drawn noise differs from dropout's"
-        );
-        assert_eq!(first_loss.to_bits(), reference_loss.to_bits());
-        assert!(
-            same_weights(&again, &reference),
-            "kept noise differs from dropout's"
-        );
-        let (other_seed, _) = tuned(12, FinetuneDropout::Kept);
-        assert!(!same_weights(&other_seed, &reference));
-        let (other_reference, _) = tuned(12, FinetuneDropout::Libtorch);
-        assert!(same_weights(&other_seed, &other_reference));
-    }
 }
