@@ -116,8 +116,10 @@ pub async fn serve(
         shutdown: shutdown_rx,
         probe: controller::Probe::default(),
     });
-    systemd::spawn_watchdog(manager.clone());
+    // READY=1 first: the watchdog task's first tick is immediate and runs on another worker,
+    // so spawned first it could ping before the service had said it is up.
     systemd::ready(local);
+    systemd::spawn_watchdog(manager.clone());
 
     let stopping_manager = manager.clone();
     axum::serve(listener, api::router(app))
