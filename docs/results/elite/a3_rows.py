@@ -20,16 +20,16 @@ def row(kind, seed, prefix):
     f = run_facts(prefix)
     if f is None:
         return None, None
-    line = "| %d | %s | %s | %d | %.1f %% | %.1f %% | %s | %s | %s |" % (
-        seed, kind, f["converge"], f["summary"]["episodes"], f["insertions_pct"],
+    line = "| %d | %s | %s | %d | %d | %.1f %% | %.1f %% | %s | %s | %s |" % (
+        seed, kind, f["converge"], f["summary"]["episodes"], f["summary"]["algorithm1"]["releases"], f["insertions_pct"],
         f["summary"]["collision_percentage"], f["best"], f["evaluated"], f["every"],
     )
     return line, f
 
 
 def main():
-    print("| seed | run | steps to 0.9 | episodes | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| seed | run | steps to 0.9 | episodes | releases | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     tally = {"elite": [], "without": []}
     for seed in range(7):
         elite, fe = row("elite", seed, os.path.join(HERE, "a3-elite-s%d" % seed))
@@ -45,7 +45,9 @@ def main():
         converged = sum(1 for f in facts if f["summary"]["steps_to_converge"] is not None)
         every = sum(1 for f in facts if f["every"] == "yes" or f["every"] == "**yes**")
         coll = sum(f["summary"]["collision_percentage"] for f in facts) / max(n, 1)
-        print("%s: %d runs, converged %d, every group >= 0.90 in %d, collisions %.1f %%" % (kind, n, converged, every, coll))
+        evaluated = [float(f["evaluated"].split()[0]) for f in facts if f["evaluated"] != "-"]
+        mean = sum(evaluated) / max(len(evaluated), 1)
+        print("%s: %d runs, converged %d, every group >= 0.90 in %d, collisions %.1f %%, evaluated mean %.2f, lowest %.2f" % (kind, n, converged, every, coll, mean, min(evaluated, default=float("nan"))))
 
 
 if __name__ == "__main__":

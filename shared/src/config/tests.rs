@@ -107,14 +107,19 @@ fn shipped_configs_parse() {
         c.retreat.in_training = true;
         c
     };
-    // learner-a3.toml is the defaults with 80 stochastic validation episodes and the retreat in
-    // training; a3-stoch80.toml, with which its results ran, is the same without the bound and
-    // without the retreat.
+    // learner-a3.toml is the defaults with 80 stochastic validation episodes, the retreat in
+    // training and elite proposals that forget a released vector (since 2026-12-25);
+    // a3-stoch80.toml, with which its older results ran, is the same without the bound, the
+    // retreat and the elites.
     let a3 = load::<LearnerConfig>(root.join("learner-a3.toml")).unwrap();
     let mut stochastic_checks = LearnerConfig::default();
     stochastic_checks.validation.episodes = 80;
     stochastic_checks.validation.policy = EvalPolicy::Stochastic;
-    assert_eq!(a3, retreating(stochastic_checks.clone()));
+    let mut a3_expected = retreating(stochastic_checks.clone());
+    a3_expected.modular.elite_proposals = 0.5;
+    a3_expected.modular.elite_std = 0.3;
+    a3_expected.modular.elite_forget_released = true;
+    assert_eq!(a3, a3_expected);
     let a3_results = root.join("../docs/results/a3-val80/a3-stoch80.toml");
     assert_eq!(
         load::<LearnerConfig>(a3_results).unwrap(),
@@ -160,7 +165,7 @@ fn shipped_configs_parse() {
         ],
     );
     // The stall-retreat runs: the same two with the retreat in training, which learner-a3.toml
-    // is now.
+    // was until it took elite proposals.
     let retreat = crate::workspace_root().join("docs/results/retreat");
     assert_variants(
         &retreat,
@@ -244,11 +249,13 @@ fn shipped_configs_parse() {
         load::<LearnerConfig>(elite.join("a4-elite-forget.toml")).unwrap(),
         forgetting(with_elites(a4_expected.clone()))
     );
-    // A3's: learner-a3.toml as it is (the retreat in training) with the forgetting elites.
+    // A3's: the retreat in training with the forgetting elites, which learner-a3.toml is now.
+    let a3_elite = load::<LearnerConfig>(elite.join("a3-elite-forget.toml")).unwrap();
     assert_eq!(
-        load::<LearnerConfig>(elite.join("a3-elite-forget.toml")).unwrap(),
-        forgetting(with_elites(a3.clone()))
+        a3_elite,
+        forgetting(with_elites(retreating(stochastic_checks.clone())))
     );
+    assert_eq!(a3_elite, a3);
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
     // kappa 10, two pitch bins and mean proposals after a release, and no stall retreat;
     // plug-mean.toml, with which its results ran, is the same but for its 20 validation
