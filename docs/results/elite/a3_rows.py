@@ -1,7 +1,7 @@
 """A3 with elite proposals that forget a released vector, against A3 at its config without them,
 one row per run (docs/RESULTS.md, "Elite proposals on A3"):
 
-    python3 docs/results/elite/a3_rows.py
+    python3 docs/results/elite/a3_rows.py        # a4: A4 seeds 0 and 2 at its config with them
 
 Reads the runs with elite proposals (a3-elite-forget.toml) from this folder and those without them
 (configs/learner-a3.toml as it is: the stall retreat in training) from ../retreat/ (a3-retreat-sS).
@@ -27,7 +27,23 @@ def row(kind, seed, prefix):
     return line, f
 
 
+def a4_rows():
+    """A4 at configs/learner-a4.toml as it is (the retreat in training) with the forgetting elites
+    (a4-retreat-elite-forget.toml), seeds 0 and 2, against ../retreat/a4-retreat-sS."""
+    print("| seed | run | steps to 0.9 | episodes | releases | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for seed in range(5):
+        elite, _ = row("elite", seed, os.path.join(HERE, "a4-retreat-elite-s%d" % seed))
+        if elite is None:
+            continue
+        without, _ = row("without", seed, os.path.join(HERE, "..", "retreat", "a4-retreat-s%d" % seed))
+        print(elite)
+        print(without)
+
+
 def main():
+    if sys.argv[1:] == ["a4"]:
+        return a4_rows()
     print("| seed | run | steps to 0.9 | episodes | releases | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     tally = {"elite": [], "without": []}

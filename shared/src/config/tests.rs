@@ -256,6 +256,11 @@ fn shipped_configs_parse() {
         forgetting(with_elites(retreating(stochastic_checks.clone())))
     );
     assert_eq!(a3_elite, a3);
+    // A4 at its config now (the retreat in training) with them, as A3 takes them.
+    assert_eq!(
+        load::<LearnerConfig>(elite.join("a4-retreat-elite-forget.toml")).unwrap(),
+        forgetting(with_elites(a4.clone()))
+    );
     // learner-plug.toml keeps USB's reach on x and 80 validation episodes but one skill policy,
     // kappa 10, two pitch bins and mean proposals after a release, and no stall retreat;
     // plug-mean.toml, with which its results ran, is the same but for its 20 validation
