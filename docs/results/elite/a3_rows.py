@@ -16,6 +16,12 @@ sys.path.insert(0, os.path.join(HERE, "..", "stratified"))
 from rows import run_facts  # noqa: E402  (the stratified table's reading of a run)
 
 
+HEADER = (
+    "| seed | run | steps to 0.9 | episodes | releases | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
 def row(kind, seed, prefix):
     f = run_facts(prefix)
     if f is None:
@@ -30,8 +36,7 @@ def row(kind, seed, prefix):
 def a4_rows():
     """A4 at configs/learner-a4.toml as it is (the retreat in training) with the forgetting elites
     (a4-retreat-elite-forget.toml), seeds 0 and 2, against ../retreat/a4-retreat-sS."""
-    print("| seed | run | steps to 0.9 | episodes | releases | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print(HEADER)
     for seed in range(5):
         elite, _ = row("elite", seed, os.path.join(HERE, "a4-retreat-elite-s%d" % seed))
         if elite is None:
@@ -44,8 +49,7 @@ def a4_rows():
 def main():
     if sys.argv[1:] == ["a4"]:
         return a4_rows()
-    print("| seed | run | steps to 0.9 | episodes | releases | insertions | collisions | best: step; check (groups 1-4) | evaluated (groups 1-4) | every group >= 0.90 |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print(HEADER)
     tally = {"elite": [], "without": []}
     for seed in range(7):
         elite, fe = row("elite", seed, os.path.join(HERE, "a3-elite-s%d" % seed))

@@ -233,6 +233,13 @@ struct NoiseKey {
     steps: usize,
 }
 
+impl NoiseKey {
+    /// Noise values per minibatch step: one `[batch, width]` block per hidden layer.
+    fn per_step(&self) -> usize {
+        self.widths.iter().map(|w| (self.batch * w) as usize).sum()
+    }
+}
+
 /// Kept noises, newest last: one per ensemble member of a run, a few more for tests.
 const NOISE_CACHE_SIZE: usize = 8;
 
@@ -279,8 +286,7 @@ impl DropoutNoise {
         if key.rate <= 0.0 {
             return Vec::new();
         }
-        let per_step: i64 = key.widths.iter().map(|w| key.batch * w).sum();
-        let mut keep = Vec::with_capacity(per_step as usize * key.steps);
+        let mut keep = Vec::with_capacity(key.per_step() * key.steps);
         let _rng = torch_rng_lock();
         tch::manual_seed(key.seed as i64);
         for _ in 0..key.steps {
@@ -301,8 +307,7 @@ impl DropoutNoise {
         if k.rate <= 0.0 {
             return Vec::new();
         }
-        let per_step: i64 = k.widths.iter().map(|w| k.batch * w).sum();
-        let mut offset = step * per_step as usize;
+        let mut offset = step * k.per_step();
         k.widths
             .iter()
             .map(|&w| {
